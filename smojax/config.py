@@ -1,0 +1,339 @@
+"""Experiment files: TOML → validated nested dict, with `--set a.b=value` overrides.
+
+Precedence: schema defaults < the built-in system's paper values (`PAPER`) < the TOML file <
+`--set` overrides. Every key is checked against `SCHEMA`; an unknown key names the nearest valid
+one, a wrong type or range says what was expected. Nothing here touches JAX.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """The experiment file or an override is wrong; the message says which key and what to do."""
+
+
+# key -> (kind, default, check). kinds: str, int, float, bool, vector, matrix, table, any.
+def _pos(x):
+    return x > 0
+
+
+def _nonneg(x):
+    return x >= 0
+
+
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "": {
+        "name": ("str", "experiment", None),
+        "description": ("str", "", None),
+        "seed": ("int", 0, _nonneg),
+    },
+    "system": {
+        "kind": ("str", "example_6_1", ("example_6_1", "example_6_2", "custom")),
+        "decoupling": ("str", "auto", ("auto", "paper", "general")),
+        "physical": ("table", {}, None),
+        "A": ("matrix", None, None), "B": ("matrix", None, None), "C": ("matrix", None, None),
+        "D": ("matrix", None, None), "E": ("vector", None, None),
+        "T": ("matrix", None, None), "S": ("matrix", None, None),
+    },
+    "input": {
+        "amplitude": ("float", 0.0, None),
+        "frequency": ("float", 1.0, None),
+        "K": ("matrix", None, None),
+    },
+    "plant": {"x0": ("vector", None, None)},
+    "observer": {
+        "L1": ("matrix", None, None), "L2": ("matrix", None, None),
+        "F1": ("matrix", None, None), "F2": ("matrix", None, None),
+        "rho1": ("float", 10.0, _pos), "rho2": ("float", 10.0, _pos),
+        "delta3": ("float", 0.01, _pos), "delta4": ("float", 0.1, _pos),
+        "injection": ("str", "smooth", ("smooth", "discontinuous")),
+        "xhat0": ("vector", None, None),
+    },
+    "fault": {
+        "kind": ("str", "none", ("none", "sin_u", "sin", "exp_sin", "step", "ramp", "intermittent")),
+        "amplitude": ("float", 1.0, None), "t0": ("float", 0.0, _nonneg),
+        "frequency": ("float", 1.0, None), "phase": ("float", 0.0, None),
+        "growth": ("float", 0.0, None), "duration": ("float", 1.0, _pos), "period": ("float", 2.0, _pos),
+    },
+    "disturbance": {
+        "amplitude": ("matrix", [[0.0]], None),
+        "frequency": ("matrix", [[0.0]], None),
+        "phase": ("matrix", None, None),
+    },
+    "noise": {
+        "kind": ("str", "none", ("none", "uniform", "gaussian")),
+        "amplitude": ("float", 0.0, _nonneg),
+        "sample_period": ("float", 0.0, _nonneg),
+    },
+    "solver": {
+        "scheme": ("str", "semi_implicit", ("rk4", "semi_implicit", "euler")),
+        "dt": ("float", 1e-3, _pos),
+        "t_final": ("float", 20.0, _pos),
+    },
+    "metrics": {
+        "t_eval": ("float", 0.0, _nonneg),
+        "t_end": ("float", None, _pos),
+        "band_rel": ("float", 1.0, _pos),
+        "bound": ("float", 1e6, _pos),
+    },
+    "output": {"record_dt": ("float", 0.01, _nonneg)},
+    "sweep": {"*": ("any", None, None)},  # validated by smojax.sweep
+}
+
+# The paper's values for each built-in system, so that a study file only states what it changes.
+PAPER = {
+    "example_6_1": {
+        "input": {"amplitude": 0.5, "frequency": 1.0, "K": [[15.0, 0.0]]},
+        "plant": {"x0": [-1.0, 0.0, 3.0]},
+        "observer": {"L1": [[6.0], [8.0]], "L2": [[1.0]], "F1": [[1.0]], "F2": [[-7.0]],
+                     "rho1": 10.0, "rho2": 10.0, "delta3": 0.01, "delta4": 0.1,
+                     "xhat0": [0.0, 0.0, 0.0]},
+        "fault": {"kind": "sin_u", "t0": 2.0},
+        "disturbance": {"amplitude": [[4.0, 1.0]], "frequency": [[5.0, 50.0]]},
+    },
+    "example_6_2": {
+        "input": {"amplitude": 8.0, "frequency": 1.0 / 3.0},
+        "plant": {"x0": [-5.0, -8.5, 3.0, 6.0]},
+        "observer": {"L1": [[10.75, 0.0], [2.313, 5.0], [0.0, 10.0]], "L2": [[199.0]],
+                     "F1": [[1.0, 1.0]], "F2": [[1.0]],
+                     "rho1": 8.0, "rho2": 25.0, "delta3": 0.1, "delta4": 0.02,
+                     "xhat0": [0.0, 0.0, 0.0, 0.0]},
+        "fault": {"kind": "sin", "frequency": 3.0, "t0": 2.0},
+        "disturbance": {"amplitude": [[2.0]], "frequency": [[5.0]]},
+    },
+}
+
+
+def all_keys() -> list[str]:
+    return [f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys if k != "*"]
+
+
+def _suggest(key: str) -> str:
+    near = difflib.get_close_matches(key, all_keys(), n=1, cutoff=0.5)
+    return f"; did you mean '{near[0]}'?" if near else f"; valid keys: {', '.join(all_keys())}"
+
+
+def _coerce(path: str, kind: str, value: Any, check) -> Any:
+    where = f"'{path}'"
+    if value is None:
+        return None
+    try:
+        if kind == "str":
+            if not isinstance(value, str):
+                raise TypeError
+            if isinstance(check, tuple) and value not in check:
+                raise ConfigError(f"{where} = {value!r} is not one of {', '.join(check)}")
+            return value
+        if kind == "int":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError
+        elif kind == "float":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError
+            value = float(value)
+            if not math.isfinite(value):
+                raise ConfigError(f"{where} = {value} must be finite")
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise TypeError
+        elif kind in ("vector", "matrix"):
+            arr = np.asarray(value, dtype=float)
+            if kind == "vector":
+                if arr.ndim != 1:
+                    raise ConfigError(f"{where} must be a flat list of numbers, got shape {arr.shape}")
+            else:
+                arr = np.atleast_2d(arr) if arr.ndim <= 1 else arr
+                if arr.ndim != 2:
+                    raise ConfigError(f"{where} must be a matrix (list of rows), got shape {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ConfigError(f"{where} has non-finite entries")
+            return arr.tolist()
+        elif kind == "table":
+            if not isinstance(value, dict):
+                raise TypeError
+            return {str(k): _coerce(f"{path}.{k}", "float", v, None) for k, v in value.items()}
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{where} must be a {kind}, got {value!r} ({type(value).__name__})") from None
+    if callable(check) and not check(value):
+        rule = {"_pos": "> 0", "_nonneg": "≥ 0"}.get(check.__name__, "valid")
+        raise ConfigError(f"{where} = {value} must be {rule}")
+    return value
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k not in ("physical",):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _split(key: str) -> tuple[str, str]:
+    if key in SCHEMA[""]:
+        return "", key
+    if "." not in key:
+        raise ConfigError(f"unknown config key '{key}'" + _suggest(key))
+    return tuple(key.split(".", 1))  # type: ignore[return-value]
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """'observer.delta3=0.1' → ('observer.delta3', 0.1); the value is read as TOML, else a string."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. --set observer.delta3=0.1")
+    key, raw = (s.strip() for s in text.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def set_key(cfg: dict, key: str, value: Any) -> None:
+    """Set a dotted key in a raw config dict, refusing keys that do not exist."""
+    section, rest = _split(key)
+    if section not in SCHEMA:
+        raise ConfigError(f"unknown config section '{section}' in '{key}'" + _suggest(key))
+    if section == "sweep":
+        node = cfg.setdefault("sweep", {})
+        *parents, last = rest.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[last] = value
+        return
+    top, _, sub = rest.partition(".")
+    if top not in SCHEMA[section]:
+        raise ConfigError(f"unknown config key '{key}'" + _suggest(key))
+    target = cfg if section == "" else cfg.setdefault(section, {})
+    if sub:
+        if SCHEMA[section][top][0] != "table":
+            raise ConfigError(f"'{section}.{top}' has no sub-keys (got '{key}')")
+        target.setdefault(top, {})[sub] = value
+    else:
+        target[top] = value
+
+
+def validate(raw: dict) -> dict:
+    """Fill defaults and check every key; returns a new, fully resolved config dict."""
+    raw = copy.deepcopy(raw)
+    kind = raw.get("system", {}).get("kind", SCHEMA["system"]["kind"][1])
+    _coerce("system.kind", "str", kind, SCHEMA["system"]["kind"][2])
+    merged = _merge(PAPER.get(kind, {}), raw)
+    out: dict = {}
+    for key in merged:
+        if key not in SCHEMA and key not in SCHEMA[""]:
+            raise ConfigError(f"unknown config key '{key}'" + _suggest(key))
+    for section, keys in SCHEMA.items():
+        if section == "sweep":
+            if "sweep" in merged:
+                if not isinstance(merged["sweep"], dict):
+                    raise ConfigError("'sweep' must be a table")
+                out["sweep"] = merged["sweep"]
+            continue
+        src = merged if section == "" else merged.get(section, {})
+        if not isinstance(src, dict):
+            raise ConfigError(f"'{section}' must be a table ([{section}])")
+        dst = out if section == "" else out.setdefault(section, {})
+        for k in src:
+            if section and k not in keys:
+                raise ConfigError(f"unknown config key '{section}.{k}'" + _suggest(f"{section}.{k}"))
+        for k, (kd, default, check) in keys.items():
+            if section == "" and k not in keys:
+                continue
+            path = f"{section}.{k}" if section else k
+            val = src.get(k, copy.deepcopy(default))
+            dst[k] = _coerce(path, kd, val, check)
+    _check_cross(out)
+    return out
+
+
+def _check_cross(cfg: dict) -> None:
+    s = cfg["system"]
+    if s["kind"] == "custom":
+        missing = [k for k in "ABCDE" if s[k] is None]
+        if missing:
+            raise ConfigError(f"system.kind = 'custom' needs system.{', system.'.join(missing)}")
+    if (s["T"] is None) != (s["S"] is None):
+        raise ConfigError("give both system.T and system.S, or neither")
+    for k in ("L1", "L2", "F1", "F2"):
+        if cfg["observer"][k] is None:
+            raise ConfigError(f"observer.{k} is required for system.kind = '{s['kind']}'")
+    for k, sec in (("x0", "plant"), ("xhat0", "observer")):
+        if cfg[sec][k] is None:
+            raise ConfigError(f"{sec}.{k} is required for system.kind = '{s['kind']}'")
+    d = cfg["disturbance"]
+    amp = np.asarray(d["amplitude"])
+    for k in ("frequency", "phase"):
+        if d[k] is None:
+            d[k] = np.zeros_like(amp).tolist()
+        if np.shape(d[k]) != amp.shape:
+            raise ConfigError(f"disturbance.{k} must have the shape of disturbance.amplitude "
+                              f"{amp.shape} (q rows of K sine components), got {np.shape(d[k])}")
+    sol, met = cfg["solver"], cfg["metrics"]
+    if sol["dt"] >= sol["t_final"]:
+        raise ConfigError(f"solver.dt = {sol['dt']} must be smaller than solver.t_final = {sol['t_final']}")
+    t_end = met["t_end"] if met["t_end"] is not None else sol["t_final"]
+    if not met["t_eval"] < t_end <= sol["t_final"] + 1e-12:
+        raise ConfigError(f"metrics window [t_eval, t_end] = [{met['t_eval']}, {t_end}] must be non-empty "
+                          f"and inside [0, solver.t_final = {sol['t_final']}]")
+
+
+def load(path: str | Path | None = None, overrides: list[str] | dict | None = None) -> dict:
+    """Read a TOML experiment file, apply overrides ('key=value' strings or a dict), validate."""
+    raw: dict = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {str(p)!r} does not exist")
+        try:
+            raw = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+        raw.setdefault("name", p.stem)
+    items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or [])
+    for key, value in items:
+        set_key(raw, key, value)
+    return validate(raw)
+
+
+def to_toml(cfg: dict) -> str:
+    """Write a resolved config back as TOML (None values are left out)."""
+    def fmt(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v)
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {fmt(x)}" for k, x in v.items()) + " }"
+        return str(v)
+
+    lines = [f"{k} = {fmt(v)}" for k, v in cfg.items() if not isinstance(v, dict) and v is not None]
+
+    def table(name, d):
+        nested = name.split(".")[0] == "sweep"  # sweep dimensions become sub-tables
+        lines.append(f"\n[{name}]")
+        lines.extend(f"{k} = {fmt(v)}" for k, v in d.items()
+                     if v is not None and not (nested and isinstance(v, dict)))
+        for k, v in d.items():
+            if nested and isinstance(v, dict):
+                table(f"{name}.{k}", v)
+
+    for k, v in cfg.items():
+        if isinstance(v, dict):
+            table(k, v)
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,138 @@
+"""From a validated config to the objects of a simulation: System, Decoupled, Design, params.
+
+`Experiment` is the design-time half (NumPy, once); `simulator()` gives the run-time half (JAX).
+`PARAM_PATHS` says which config keys are per-sample array leaves of the params dict, i.e. which
+keys a study may vary per sample without recompiling.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import ConfigError
+from .decouple import Decoupled, decouple
+from .examples import BUILTIN
+from .observer import Design, check_shapes
+from .signals import FAULT_DEFAULTS
+from .simulate import MetricSpec, make_simulator, stability_warning
+from .system import InputLaw, System, linear_system
+
+# config key -> path in the params dict (tuple). Vectors/matrices keep their shape per sample.
+PARAM_PATHS = {
+    "observer.rho1": ("rho1",), "observer.rho2": ("rho2",),
+    "observer.delta3": ("delta3",), "observer.delta4": ("delta4",),
+    "solver.dt": ("dt",),
+    "plant.x0": ("x0",), "observer.xhat0": ("xhat0",),
+    **{f"fault.{k}": ("fault", k) for k in FAULT_DEFAULTS},
+    "disturbance.amplitude": ("disturbance", "amplitude"),
+    "disturbance.frequency": ("disturbance", "frequency"),
+    "disturbance.phase": ("disturbance", "phase"),
+    "noise.amplitude": ("noise", "amplitude"),
+    "noise.sample_period": ("noise", "sample_period"),
+}
+
+
+def build_system(cfg: dict) -> System:
+    s = cfg["system"]
+    inp = cfg["input"]
+    law = InputLaw(amplitude=inp["amplitude"], frequency=inp["frequency"],
+                   K=tuple(tuple(r) for r in inp["K"]) if inp["K"] is not None else ())
+    if s["kind"] == "custom":
+        sys_ = linear_system(*(np.asarray(s[k]) for k in "ABCDE"), name="custom", input_law=law)
+    else:
+        base = BUILTIN[s["kind"]]()
+        unknown = set(s["physical"]) - set(base.physical)
+        if unknown:
+            raise ConfigError(f"system.physical: unknown parameter(s) {sorted(unknown)} for {s['kind']}; "
+                              f"known: {sorted(base.physical)}")
+        sys_ = BUILTIN[s["kind"]](**s["physical"])
+        sys_ = System(name=sys_.name, build=sys_.build, nonlinearity=sys_.nonlinearity,
+                      physical=sys_.physical, input_law=law, state_names=sys_.state_names)
+    m = sys_.matrices()
+    n, p = m["A"].shape[0], m["C"].shape[0]
+    if law.K and np.shape(law.K)[1] != p:
+        raise ConfigError(f"input.K must have p = {p} columns (one per output), got {np.shape(law.K)}")
+    for key, sec in (("x0", "plant"), ("xhat0", "observer")):
+        if len(cfg[sec][key]) != n:
+            raise ConfigError(f"{sec}.{key} must have n = {n} entries, got {len(cfg[sec][key])}")
+    q = m["D"].shape[1]
+    if np.shape(cfg["disturbance"]["amplitude"])[0] != q:
+        raise ConfigError(f"disturbance.amplitude must have q = {q} row(s) (one per disturbance "
+                          f"channel), got {np.shape(cfg['disturbance']['amplitude'])}")
+    return sys_
+
+
+def build_design(cfg: dict) -> Design:
+    o = cfg["observer"]
+    return Design(L1=np.asarray(o["L1"]), L2=np.asarray(o["L2"]), F1=np.asarray(o["F1"]),
+                  F2=np.asarray(o["F2"]), rho1=o["rho1"], rho2=o["rho2"], delta3=o["delta3"],
+                  delta4=o["delta4"], injection=o["injection"])
+
+
+@dataclass
+class Experiment:
+    cfg: dict
+
+    @cached_property
+    def system(self) -> System:
+        return build_system(self.cfg)
+
+    @cached_property
+    def decoupled(self) -> Decoupled:
+        s = self.cfg["system"]
+        return decouple(self.system, method=s["decoupling"], T=s["T"], S=s["S"])
+
+    @cached_property
+    def design(self) -> Design:
+        d = build_design(self.cfg)
+        check_shapes(d, self.decoupled)
+        return d
+
+    @property
+    def n_steps(self) -> int:
+        sol = self.cfg["solver"]
+        return int(math.ceil(sol["t_final"] / sol["dt"] - 1e-9))
+
+    def record_every(self) -> int:
+        rd = self.cfg["output"]["record_dt"]
+        return max(1, int(round(rd / self.cfg["solver"]["dt"]))) if rd > 0 else 1
+
+    def warning(self) -> str | None:
+        return stability_warning(self.cfg["solver"]["scheme"], self.design, self.decoupled,
+                                 self.cfg["solver"]["dt"])
+
+    def simulator(self, n_steps: int | None = None, record_every: int = 0, dtype=jnp.float64):
+        c = self.cfg
+        m = c["metrics"]
+        return make_simulator(
+            self.system, self.decoupled, self.design, fault_kind=c["fault"]["kind"],
+            noise_kind=c["noise"]["kind"], scheme=c["solver"]["scheme"],
+            n_steps=self.n_steps if n_steps is None else n_steps, t_final=c["solver"]["t_final"],
+            metrics=MetricSpec(t_eval=m["t_eval"], t_end=m["t_end"], band_rel=m["band_rel"], bound=m["bound"]),
+            record_every=record_every, dtype=dtype)
+
+    def base_params(self, dtype=np.float64) -> dict:
+        """One sample's params dict as NumPy arrays (the key from the config's seed, sample 0)."""
+        c = self.cfg
+        f = lambda v: np.asarray(v, dtype)  # noqa: E731
+        return dict(
+            rho1=f(c["observer"]["rho1"]), rho2=f(c["observer"]["rho2"]),
+            delta3=f(c["observer"]["delta3"]), delta4=f(c["observer"]["delta4"]),
+            dt=f(c["solver"]["dt"]),
+            x0=f(c["plant"]["x0"]), xhat0=f(c["observer"]["xhat0"]),
+            fault={k: f(c["fault"].get(k, v)) for k, v in FAULT_DEFAULTS.items()},
+            disturbance={k: f(c["disturbance"][k]) for k in ("amplitude", "frequency", "phase")},
+            noise={k: f(c["noise"][k]) for k in ("amplitude", "sample_period")},
+            key=np.asarray(sample_key(c["seed"], 0)),
+            physical={k: f(v) for k, v in self.system.physical.items()},
+        )
+
+
+def sample_key(seed: int, index):
+    """The PRNG key of sample `index` of a study: fold_in(PRNGKey(seed), index), independent of batching."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), index)

@@ -1,0 +1,76 @@
+"""The two sliding-mode observers (4.2)–(4.3) and the fault reconstruction (5.1)/(5.6)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import injection
+from .decouple import Decoupled
+
+
+@dataclass(frozen=True)
+class Design:
+    """Observer gains of (4.2)–(4.8) and the injection parameters (nominal values).
+
+    L1: (n₁, p₁), L2: (q, q), F1: (1, p₁), F2: (1, q).
+    injection: "smooth" injects w_σ of (5.6) into the observer, as Example 6.1's (6.7) does;
+      "discontinuous" injects w of (4.4)/(4.5), as the general observer (4.2)–(4.3) does.
+    The fault is always read through (5.6) with δ₃ (see `simulate` for the semi-implicit case).
+    """
+
+    L1: np.ndarray
+    L2: np.ndarray
+    F1: np.ndarray
+    F2: np.ndarray
+    rho1: float
+    rho2: float
+    delta3: float
+    delta4: float
+    injection: str = "smooth"
+
+    def __post_init__(self):
+        if self.injection not in injection.KINDS:
+            raise ValueError(f"observer.injection = {self.injection!r}; choose one of {injection.KINDS}")
+
+
+def check_shapes(design: Design, dec: Decoupled):
+    want = dict(L1=(dec.n1, dec.p1), L2=(dec.q, dec.q), F1=(1, dec.p1), F2=(1, dec.q))
+    bad = [f"{k} must be {s[0]}×{s[1]}, got {np.shape(getattr(design, k))[0]}×"
+           f"{np.shape(getattr(design, k))[1] if np.ndim(getattr(design, k)) > 1 else 1}"
+           for k, s in want.items() if np.shape(getattr(design, k)) != s]
+    if bad:
+        raise ValueError("observer gains: " + "; ".join(bad) +
+                         f" (n₁ = {dec.n1}, p₁ = {dec.p1}, q = {dec.q} for this system)")
+
+
+def sliding_gains(design: Design, dec: Decoupled):
+    """m₁ = F₁C̄₁₁Ē₁ and m₂ = F₂C̄₂₂Ē₂: how strongly each injection moves its σ (= ĒᵀPĒ > 0 under (4.8))."""
+    m1 = float((design.F1 @ dec.C11 @ dec.E1).squeeze())
+    m2 = float((design.F2 @ dec.C22 @ dec.E2).squeeze())
+    return m1, m2
+
+
+def sigmas(design: Design, dec: Decoupled, zh, v):
+    """σ₁ = F₁(v̂₁ − v₁) (4.20) and σ₂ = F₂(v̂₂ − v₂), scalars."""
+    n1, p1 = dec.n1, dec.p1
+    s1 = design.F1 @ (dec.C11 @ zh[:n1] - v[:p1])
+    s2 = design.F2 @ (dec.C22 @ zh[n1:] - v[p1:])
+    return s1[0], s2[0]
+
+
+def observer_rhs(design: Design, dec: Decoupled, fbar, zh, v, u, w1, w2):
+    """ż̂ of (4.2)–(4.3) for given injections w₁, w₂ and known nonlinearity f̄ = T f(T⁻¹ẑ, u, t)."""
+    n1, p1 = dec.n1, dec.p1
+    z1, z2 = zh[:n1], zh[n1:]
+    e1 = v[:p1] - dec.C11 @ z1
+    e2 = v[p1:] - dec.C22 @ z2
+    dz1 = dec.A11 @ z1 + dec.A12 @ z2 + fbar[:n1] + dec.B1 @ u + dec.E1 * w1 + design.L1 @ e1
+    dz2 = dec.A21 @ z1 + dec.A22 @ z2 + fbar[n1:] + dec.B2 @ u + dec.E2 * w2 + design.L2 @ e2
+    return jnp.concatenate([dz1, dz2])
+
+
+def fault_hat(sigma1, rho1, delta3):
+    """Fault reconstruction (5.1) = w_σ₁ of (5.6)."""
+    return injection.smooth(sigma1, rho1, delta3)

@@ -1,0 +1,96 @@
+"""Results folders (DESIGN.md §3): atomic writes, never a silent overwrite."""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .config import to_toml
+
+
+class ResultsExistError(FileExistsError):
+    pass
+
+
+def check_target(out: Path, overwrite: bool = False, resume: bool = False) -> None:
+    """Refuse to write into a non-empty folder unless the user said --overwrite (or --resume)."""
+    if out.exists() and not out.is_dir():
+        raise ResultsExistError(f"{out} exists and is not a folder; choose another --out")
+    if out.exists() and any(out.iterdir()) and not (overwrite or resume):
+        raise ResultsExistError(
+            f"results folder {out} already exists and is not empty; pass --out DIR for a new one, "
+            "or --overwrite to replace it")
+
+
+def _atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _jsonable(o):
+    if isinstance(o, (np.floating, float)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return [_jsonable(x) for x in o.tolist()]
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(x) for x in o]
+    return o
+
+
+def write_json(path: Path, obj) -> None:
+    """JSON with NaN/inf written as null (strict JSON), atomically."""
+    text = json.dumps(_jsonable(obj), indent=2, ensure_ascii=False)
+    _atomic(Path(path), lambda tmp: Path(tmp).write_text(text + "\n"))
+
+
+def write_text(path: Path, text: str) -> None:
+    _atomic(Path(path), lambda tmp: Path(tmp).write_text(text))
+
+
+def write_parquet(path: Path, df) -> None:
+    _atomic(Path(path), lambda tmp: df.to_parquet(tmp, index=False))
+
+
+def write_config(out: Path, cfg: dict) -> None:
+    write_text(out / "config.toml", to_toml(cfg))
+
+
+def meta(cfg: dict, dtype: str, **timing) -> dict:
+    """Versions, devices, dtype, seed and timings of a run or study."""
+    import jax
+    import pandas
+    import scipy
+
+    from . import __version__
+
+    return dict(
+        smojax=__version__, jax=jax.__version__, numpy=np.__version__, scipy=scipy.__version__,
+        pandas=pandas.__version__, python=platform.python_version(), platform=platform.platform(),
+        backend=jax.default_backend(), devices=[str(d) for d in jax.devices()],
+        dtype=dtype, seed=cfg.get("seed"), name=cfg.get("name"), **timing)
+
+
+def replace_dir(staging: Path, out: Path) -> None:
+    """Move a finished staging folder into place (the old one, if --overwrite, goes last)."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(staging, out)

@@ -1,0 +1,86 @@
+"""`smojax run`: one scenario with its decimated trace, metrics and figures."""
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+
+from . import results
+from .experiment import Experiment
+
+
+@dataclass
+class RunResult:
+    metrics: dict
+    trace: pd.DataFrame
+    meta: dict
+    warning: str | None
+    out: Path | None
+
+
+def trace_frame(exp: Experiment, trace: dict) -> pd.DataFrame:
+    """Trace dict of the scan → DataFrame: t, fault, fault_hat, σ's, u, d, x, x̂ = T⁻¹ẑ, z = Tx, ẑ."""
+    tr = {k: np.asarray(v) for k, v in trace.items()}
+    x, zh = tr.pop("x"), tr.pop("zhat")
+    dec = exp.decoupled
+    cols = {k: tr[k] for k in ("t", "fault", "fault_hat", "sigma1", "sigma2", "u", "d")}
+    n = x.shape[1]
+    xh, z = zh @ dec.Tinv.T, x @ dec.T.T
+    for i in range(n):
+        cols[f"x{i + 1}"] = x[:, i]
+        cols[f"x{i + 1}_hat"] = xh[:, i]
+    for i in range(n):
+        cols[f"z{i + 1}"] = z[:, i]
+        cols[f"z{i + 1}_hat"] = zh[:, i]
+    return pd.DataFrame(cols)
+
+
+def simulate_run(exp: Experiment):
+    """Compile and run the single scenario; returns (metrics, trace DataFrame, timings)."""
+    R = exp.record_every()
+    n_steps = exp.n_steps
+    sim = jax.jit(exp.simulator(n_steps=(n_steps // R) * R, record_every=R))
+    params = exp.base_params()
+    t0 = time.perf_counter()
+    compiled = sim.lower(params).compile()
+    t1 = time.perf_counter()
+    m, tr = compiled(params)
+    jax.block_until_ready(m)
+    t2 = time.perf_counter()
+    metrics = {k: (bool(v) if k == "diverged" else float(v)) for k, v in m.items()}
+    return metrics, trace_frame(exp, tr), dict(compile_seconds=t1 - t0, run_seconds=t2 - t1, steps=n_steps)
+
+
+def run(cfg: dict, out: Path | None, overwrite: bool = False, figures: bool = True,
+        stream=sys.stderr) -> RunResult:
+    """Run one scenario and write its results folder (config.toml, meta.json, trace.parquet,
+    metrics.json, figures). Everything is checked before anything is written."""
+    exp = Experiment(cfg)
+    exp.design  # builds system, decoupling and design: bad input fails here
+    if out is not None:
+        results.check_target(out, overwrite=overwrite)
+    warn = exp.warning()
+    if warn:
+        print(f"warning: {warn}", file=stream)
+    metrics, df, timing = simulate_run(exp)
+    meta = results.meta(cfg, dtype="float64", scheme=cfg["solver"]["scheme"], warning=warn, **timing)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        results.write_config(staging, cfg)
+        results.write_json(staging / "meta.json", meta)
+        results.write_json(staging / "metrics.json", metrics)
+        results.write_parquet(staging / "trace.parquet", df)
+        if figures:
+            from .plots import run_figures
+
+            run_figures(df, staging, band=cfg["metrics"]["band_rel"] * cfg["observer"]["delta3"],
+                        title=cfg.get("name", ""))
+        results.replace_dir(staging, out)
+    return RunResult(metrics=metrics, trace=df, meta=meta, warning=warn, out=out)
