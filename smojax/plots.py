@@ -80,8 +80,3 @@ def run_figures(df, outdir: Path, band: float, title: str = "") -> list[str]:
         fig.savefig(outdir / name, dpi=90)
         plt.close(fig)
     return sorted(figs)
-
-
-def finite(a):
-    a = np.asarray(a, float)
-    return a[np.isfinite(a)]

@@ -69,7 +69,7 @@ def run(cfg: dict, out: Path | None, overwrite: bool = False, figures: bool = Tr
     if warn:
         print(f"warning: {warn}", file=stream)
     metrics, df, timing = simulate_run(exp)
-    meta = results.meta(cfg, dtype="float64", scheme=cfg["solver"]["scheme"], warning=warn, **timing)
+    meta = results.meta(cfg, dtype="float64", kind="run", scheme=cfg["solver"]["scheme"], warning=warn, **timing)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
