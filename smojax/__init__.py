@@ -19,7 +19,8 @@ from .decouple import Decoupled, decouple  # noqa: E402
 from .examples import example_61, example_62  # noqa: E402
 from .experiment import Experiment  # noqa: E402
 from .observer import Design  # noqa: E402
-from .simulate import MetricSpec, make_simulator, stability_warning  # noqa: E402
+from .metrics import MetricSpec  # noqa: E402
+from .simulate import make_simulator, stability_warning  # noqa: E402
 from .system import AssumptionError, InputLaw, System, linear_system  # noqa: E402
 
 __all__ = ["AssumptionError", "ConfigError", "Decoupled", "Design", "Experiment", "InputLaw",

@@ -19,7 +19,8 @@ from .decouple import Decoupled, decouple
 from .examples import BUILTIN
 from .observer import Design, check_shapes
 from .signals import FAULT_DEFAULTS
-from .simulate import MetricSpec, make_simulator, stability_warning
+from .metrics import MetricSpec
+from .simulate import make_simulator, stability_warning
 from .system import InputLaw, System, linear_system
 
 # config key -> path in the params dict (tuple). Vectors/matrices keep their shape per sample.

@@ -18,7 +18,6 @@ zero-order-held injection with the fault's average over the same step (see `_ste
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Callable
 
 import jax
@@ -26,26 +25,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import injection, signals
+from . import injection, metrics as metric_acc, signals
 from .decouple import Decoupled
+from .metrics import METRICS, MetricSpec  # noqa: F401  (re-exported)
 from .observer import Design, fault_hat, observer_rhs, sigmas
 from .system import System
 
 SCHEMES = ("rk4", "semi_implicit", "euler")
 # |λ dt| stability bound of each explicit scheme on the real axis.
 STABILITY_LIMIT = {"euler": 2.0, "rk4": 2.785}
-METRICS = ("rms_error", "max_error", "chatter_tv", "reach_time", "state_rms_error", "diverged")
-
-
-@dataclass(frozen=True)
-class MetricSpec:
-    """Evaluation window W = [t_eval, t_end] (t_end = None: the horizon); reach band |σ₁| ≤ band_rel·δ₃;
-    a sample has diverged when any state is non-finite or beyond `bound` in magnitude."""
-
-    t_eval: float = 0.0
-    t_end: float | None = None
-    band_rel: float = 1.0
-    bound: float = 1e6
 
 
 def _cast(obj, dtype):
@@ -157,11 +145,15 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
             active = t < t_final - 0.5 * dt
             X1, aux = step(k, X)
             X1 = jnp.where(active, X1, X)
-            acc = _accumulate(acc, aux, X, t, dt, active, n, T, band, metrics.t_eval, t_end, metrics.bound)
+            z_err = X[n:2 * n] - T @ X[:n]
+            ok = jnp.all(jnp.isfinite(X)) & (jnp.max(jnp.abs(X)) <= metrics.bound)
+            acc = metric_acc.update(acc, t=t, dt=dt, error=aux["fault_hat"] - aux["fault"],
+                                    sigma1=aux["sigma1"], state_err_sq=jnp.sum(z_err * z_err), ok=ok,
+                                    active=active, band=band, t_eval=metrics.t_eval, t_end=t_end)
             return (X1, acc), dict(aux, t=t, x=X[:n], zhat=X[n:2 * n])
 
         X_init = jnp.concatenate([params["x0"], T @ params["xhat0"], jnp.zeros(1, dtype)]).astype(dtype)
-        carry = (X_init, _acc_init(dtype))
+        carry = (X_init, metric_acc.init(dtype))
         if record_every:
             n_rec = n_steps // record_every
 
@@ -176,54 +168,9 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
         else:
             carry, _ = lax.scan(lambda c, k: (body(c, k)[0], None), carry, jnp.arange(n_steps))
             trace = None
-        return _finalise(carry[1], dt), trace
+        return metric_acc.finalise(carry[1], dt), trace
 
     return simulate
-
-
-def _acc_init(dtype):
-    z = jnp.zeros((), dtype)
-    return dict(sse=z, count=z, maxe=z, tv=z, prev=z, has_prev=jnp.zeros((), bool), sse_state=z,
-                last_out=-jnp.ones((), dtype), out_now=jnp.zeros((), bool), bad=jnp.zeros((), bool))
-
-
-def _accumulate(acc, aux, X, t, dt, active, n, T, band, t_eval, t_end, bound):
-    """Fold one step into the running metrics (DESIGN.md §3). Only `jnp.where`, no Python branching."""
-    e = aux["fault_hat"] - aux["fault"]
-    in_w = active & (t >= t_eval - 1e-9 * dt) & (t <= t_end + 1e-9 * dt)
-    z_err = X[n:2 * n] - T @ X[:n]
-    bad = acc["bad"] | (active & ~(jnp.all(jnp.isfinite(X)) & (jnp.max(jnp.abs(X)) <= bound)))
-    out = jnp.abs(aux["sigma1"]) > band
-    return dict(
-        sse=acc["sse"] + jnp.where(in_w, e * e, 0.0),
-        count=acc["count"] + jnp.where(in_w, 1.0, 0.0),
-        maxe=jnp.where(in_w, jnp.maximum(acc["maxe"], jnp.abs(e)), acc["maxe"]),
-        tv=acc["tv"] + jnp.where(in_w & acc["has_prev"], jnp.abs(e - acc["prev"]), 0.0),
-        prev=jnp.where(in_w, e, acc["prev"]),
-        has_prev=acc["has_prev"] | in_w,
-        sse_state=acc["sse_state"] + jnp.where(in_w, jnp.sum(z_err * z_err), 0.0),
-        last_out=jnp.where(active & out, t, acc["last_out"]),
-        out_now=jnp.where(active, out, acc["out_now"]),
-        bad=bad,
-    )
-
-
-def _finalise(acc, dt):
-    """Metrics from the carry: RMS and max error, TV per second, reach time, state RMS, diverged."""
-    count = acc["count"]
-    nan = jnp.nan
-    span = jnp.maximum(count - 1.0, 1.0) * dt
-    reach = jnp.where(acc["out_now"], nan, jnp.where(acc["last_out"] < 0, 0.0, acc["last_out"] + dt))
-    m = dict(
-        rms_error=jnp.sqrt(acc["sse"] / count),
-        max_error=acc["maxe"],
-        chatter_tv=acc["tv"] / span,
-        reach_time=reach,
-        state_rms_error=jnp.sqrt(acc["sse_state"] / count),
-    )
-    m = {k: jnp.where(acc["bad"] | (count == 0), nan, v) for k, v in m.items()}
-    m["diverged"] = acc["bad"]
-    return m
 
 
 def stability_ratio(design: Design, dec: Decoupled, dt, rho1=None, delta3=None, rho2=None, delta4=None):
