@@ -1,0 +1,143 @@
+"""The scanned plant + observer: paper figures, scheme agreement, vectorisation, injections, signals."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from smojax import Experiment, load_config
+from smojax import injection, signals
+from smojax.run import simulate_run
+
+PAPER = "experiments/paper/"
+
+
+def _metrics(path, **over):
+    exp = Experiment(load_config(PAPER + path, over))
+    m, _ = jax.jit(exp.simulator())(exp.base_params())
+    return {k: float(v) for k, v in m.items()}
+
+
+def test_example_61_fault1_semi_implicit_dt_1e3():
+    """Must show: RMS of f̂ − f over 4 s ≤ t ≤ 12 s below 2e-3 with the semi-implicit scheme, dt = 1e-3."""
+    m = _metrics("ex61_fault1.toml", **{"solver.t_final": 12.0})
+    assert m["rms_error"] < 2e-3
+    assert m["diverged"] == 0.0
+
+
+def test_example_61_fault1_rk4_dt_1e4():
+    """Must show: the same bound with RK4 at dt = 1e-4 (below its stability limit of 1.9e-4)."""
+    m = _metrics("ex61_fault1.toml", **{"solver.t_final": 12.0, "solver.scheme": "rk4", "solver.dt": 1e-4})
+    assert m["rms_error"] < 2e-3
+
+
+def test_rk4_past_its_stability_limit_is_an_artefact():
+    exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.scheme": "rk4"}))
+    w = exp.warning()
+    assert "stability limit" in w and "dt·ρ₁m₁/δ₃ = 15" in w and "semi_implicit" in w
+    m = _metrics("ex61_fault1.toml", **{"solver.t_final": 6.0, "metrics.t_end": 6.0, "solver.scheme": "rk4"})
+    assert m["rms_error"] > 0.5  # the "reconstruction" chatters numerically
+    assert Experiment(load_config(PAPER + "ex61_fault1.toml")).warning() is None
+    assert Experiment(load_config(PAPER + "ex61_fault1.toml",
+                                  {"solver.scheme": "rk4", "solver.dt": 1e-4})).warning() is None
+
+
+def test_example_62_reconstruction_and_state_convergence():
+    """Must show: Example 6.2 without noise, RMS over t ≥ 4 s below 0.03, state estimates converge."""
+    exp = Experiment(load_config(PAPER + "ex62.toml"))
+    m, df, _ = simulate_run(exp)
+    assert m["rms_error"] < 0.03
+    late = df[df.t >= 10.0]  # the unmeasured link speed q̇₁ converges last
+    x_err = np.abs(late[[f"x{i}_hat" for i in range(1, 5)]].to_numpy() - late[[f"x{i}" for i in range(1, 5)]].to_numpy())
+    early = np.abs(df.iloc[0][[f"x{i}_hat" for i in range(1, 5)]].to_numpy(float) -
+                   df.iloc[0][[f"x{i}" for i in range(1, 5)]].to_numpy(float))
+    assert x_err.max() < 0.01 * early.max()
+    assert m["state_rms_error"] < 0.1 * early.max()
+
+
+def test_semi_implicit_and_rk4_agree_at_small_dt():
+    over = {"solver.t_final": 3.0, "solver.dt": 5e-5, "output.record_dt": 0.01, "metrics.t_eval": 2.5,
+            "metrics.t_end": 3.0}
+    runs = {}
+    for scheme in ("rk4", "semi_implicit"):
+        exp = Experiment(load_config(PAPER + "ex61_fault1.toml", dict(over, **{"solver.scheme": scheme})))
+        runs[scheme] = simulate_run(exp)
+    (m_rk, df_rk, _), (m_si, df_si, _) = runs["rk4"], runs["semi_implicit"]
+    late = df_rk.t >= 2.5
+    assert_allclose(df_si["x1_hat"][late], df_rk["x1_hat"][late], atol=1e-5)
+    assert_allclose(df_si["fault"], df_rk["fault"], atol=3e-3)  # step mean vs point value, O(dt·ḟ)
+    assert np.sqrt(np.mean((df_si["fault_hat"][late] - df_rk["fault_hat"][late]) ** 2)) < 1e-3
+    assert_allclose(m_si["rms_error"], m_rk["rms_error"], rtol=0.1)
+
+
+def test_vmap_equals_single_runs():
+    exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0,
+                                                              "noise.kind": "uniform", "noise.amplitude": 0.01}))
+    sim = exp.simulator()
+    p = exp.base_params()
+    batch = jax.tree.map(lambda a: np.stack([a, a]), p)
+    batch["delta3"] = np.array([0.01, 0.05])
+    batch["key"] = np.stack([p["key"], np.asarray(jax.random.PRNGKey(7))])
+    mb, _ = jax.jit(jax.vmap(sim))(batch)
+    for i in range(2):
+        pi = jax.tree.map(lambda a: a[i], batch)
+        mi, _ = jax.jit(sim)(pi)
+        for k in mi:
+            assert_allclose(np.asarray(mb[k])[i], np.asarray(mi[k]), rtol=1e-10, err_msg=k)
+    assert float(mb["rms_error"][0]) != float(mb["rms_error"][1])
+
+
+def test_discontinuous_injection_runs_and_reconstructs():
+    m = _metrics("ex61_fault1.toml", **{"solver.t_final": 8.0, "metrics.t_end": 8.0,
+                                         "observer.injection": "discontinuous"})
+    assert m["rms_error"] < 5e-3  # semi-implicit: the implicit selection is the equivalent injection (5.4)
+
+
+@pytest.mark.parametrize("r", [-3.0, -0.02, -1e-6, 0.0, 1e-6, 0.004, 2.0])
+@pytest.mark.parametrize("m", [1e-4, 0.015, 3.0])
+def test_implicit_smooth_injection_solves_its_equation(r, m):
+    rho, delta = 10.0, 0.01
+    w = float(injection.smooth_implicit(r, m, rho, delta))
+    sigma = r + m * w
+    assert_allclose(w, float(injection.smooth(sigma, rho, delta)), atol=1e-12)
+    assert abs(w) < rho
+
+
+def test_implicit_discontinuous_injection_is_the_equivalent_injection():
+    m, rho = 0.015, 10.0
+    assert_allclose(float(injection.discontinuous_implicit(0.03, m, rho)), -2.0)  # σ⁺ = 0, w = −r/m
+    assert_allclose(float(injection.discontinuous_implicit(1.0, m, rho)), -rho)   # saturated, σ⁺ = r − ρm
+    g = jax.grad(lambda r: injection.smooth_implicit(r, m, rho, 0.01))(0.0)
+    assert np.isfinite(float(g))
+
+
+def test_fault_signals():
+    p = dict(signals.FAULT_DEFAULTS)
+    p.update(amplitude=0.5, t0=2.0, frequency=10.0, growth=0.25, duration=1.0, period=3.0)
+    u = jnp.array([0.7])
+    f = lambda kind, t: float(signals.fault(kind, p, jnp.asarray(t), u))  # noqa: E731
+    assert f("sin_u", 1.9) == 0.0 and np.isclose(f("sin_u", 2.1), 0.5 * np.sin(0.7))
+    assert np.isclose(f("exp_sin", 4.0), 0.5 * np.exp(1.0) * np.sin(40.0))
+    assert f("step", 1.99) == 0.0 and f("step", 2.0) == 0.5
+    assert np.isclose(f("ramp", 2.5), 0.25) and f("ramp", 9.0) == 0.5
+    assert f("intermittent", 2.5) == 0.5 and f("intermittent", 3.5) == 0.0 and f("intermittent", 5.2) == 0.5
+    d = signals.disturbance(dict(amplitude=jnp.array([[4.0, 1.0]]), frequency=jnp.array([[5.0, 50.0]]),
+                                 phase=jnp.zeros((1, 2))), jnp.asarray(0.3))
+    assert_allclose(np.asarray(d), [4 * np.sin(1.5) + np.sin(15.0)])
+
+
+def test_noise_is_held_and_reproducible():
+    key = jax.random.PRNGKey(3)
+    p = dict(amplitude=jnp.asarray(0.1))
+    a = np.asarray(signals.noise("uniform", p, key, 5, 3))
+    assert_allclose(a, np.asarray(signals.noise("uniform", p, key, 5, 3)))
+    assert np.all(np.abs(a) <= 0.1) and not np.allclose(a, np.asarray(signals.noise("uniform", p, key, 6, 3)))
+    # held at the sensor period: with Ts = 10·dt the measured output changes every 10 steps
+    exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {
+        "solver.t_final": 0.05, "metrics.t_eval": 0.0, "metrics.t_end": 0.05, "output.record_dt": 1e-3, "noise.kind": "gaussian",
+        "noise.amplitude": 0.05, "noise.sample_period": 0.01, "fault.kind": "none",
+        "disturbance.amplitude": [[0.0, 0.0]], "plant.x0": [0.0, 0.0, 0.0], "input.amplitude": 0.0}))
+    _, df, _ = simulate_run(exp)
+    # u = −15 (y₁ + noise) jumps where the held noise is redrawn, and moves smoothly in between
+    steps = np.flatnonzero(np.abs(np.diff(df["u"].to_numpy())) > 0.05) + 1
+    assert_allclose(df["t"].to_numpy()[steps], [0.01, 0.02, 0.03, 0.04], atol=1e-9)
