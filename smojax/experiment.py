@@ -54,18 +54,22 @@ def build_system(cfg: dict) -> System:
         sys_ = BUILTIN[s["kind"]](**s["physical"])
         sys_ = System(name=sys_.name, build=sys_.build, nonlinearity=sys_.nonlinearity,
                       physical=sys_.physical, input_law=law, state_names=sys_.state_names)
-    m = sys_.matrices()
-    n, p = m["A"].shape[0], m["C"].shape[0]
+    p = sys_.matrices()["C"].shape[0]
     if law.K and np.shape(law.K)[1] != p:
         raise ConfigError(f"input.K must have p = {p} columns (one per output), got {np.shape(law.K)}")
+    return sys_
+
+
+def check_signals(cfg: dict, system: System) -> None:
+    """Initial states and disturbance channels must fit the plant's n and q."""
+    m = system.matrices()
+    n, q = m["A"].shape[0], m["D"].shape[1]
     for key, sec in (("x0", "plant"), ("xhat0", "observer")):
         if len(cfg[sec][key]) != n:
             raise ConfigError(f"{sec}.{key} must have n = {n} entries, got {len(cfg[sec][key])}")
-    q = m["D"].shape[1]
     if np.shape(cfg["disturbance"]["amplitude"])[0] != q:
         raise ConfigError(f"disturbance.amplitude must have q = {q} row(s) (one per disturbance "
                           f"channel), got {np.shape(cfg['disturbance']['amplitude'])}")
-    return sys_
 
 
 def build_design(cfg: dict) -> Design:
@@ -92,6 +96,7 @@ class Experiment:
     def design(self) -> Design:
         d = build_design(self.cfg)
         check_shapes(d, self.decoupled)
+        check_signals(self.cfg, self.system)
         return d
 
     @property
