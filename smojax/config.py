@@ -85,6 +85,16 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "bound": ("float", 1e6, _pos),
     },
     "output": {"record_dt": ("float", 0.01, _nonneg)},
+    # `smojax design` (smojax.checks): Lyapunov weights (4.7), poles for place(), Lipschitz bounds
+    # (4.1) (estimated over ±box when absent), δ₁ δ₂ of (4.19) and η₁ of (4.22).
+    "design": {
+        "Q1": ("matrix", None, None), "Q2": ("matrix", None, None),
+        "poles1": ("vector", None, None), "poles2": ("vector", None, None),
+        "gamma3": ("float", None, _nonneg), "gamma4": ("float", None, _nonneg),
+        "box": ("float", 10.0, _pos),
+        "delta1": ("float", 0.0, _nonneg), "delta2": ("float", 0.0, _nonneg),
+        "eta1": ("float", 0.0, _nonneg),
+    },
     "sweep": {"*": ("any", None, None)},  # validated by smojax.sweep
 }
 
@@ -98,6 +108,7 @@ PAPER = {
                      "xhat0": [0.0, 0.0, 0.0]},
         "fault": {"kind": "sin_u", "t0": 2.0},
         "disturbance": {"amplitude": [[4.0, 1.0]], "frequency": [[5.0, 50.0]]},
+        "design": {"Q1": [[1.0, 0.0], [0.0, 1.0]], "Q2": [[2.0]], "poles1": [-5.0, -5.0], "poles2": [-2.0]},
     },
     "example_6_2": {
         "input": {"amplitude": 8.0, "frequency": 1.0 / 3.0},
@@ -108,6 +119,8 @@ PAPER = {
                      "xhat0": [0.0, 0.0, 0.0, 0.0]},
         "fault": {"kind": "sin", "frequency": 3.0, "t0": 2.0},
         "disturbance": {"amplitude": [[2.0]], "frequency": [[5.0]]},
+        # the poles of the paper's A₀₁, A₀₂; place() returns its L₁ (2.3125 for its 2.313) and L₂
+        "design": {"poles1": [-1.0, -10.0, -10.0], "poles2": [-200.0]},
     },
 }
 
