@@ -141,3 +141,20 @@ def test_noise_is_held_and_reproducible():
     # u = −15 (y₁ + noise) jumps where the held noise is redrawn, and moves smoothly in between
     steps = np.flatnonzero(np.abs(np.diff(df["u"].to_numpy())) > 0.05) + 1
     assert_allclose(df["t"].to_numpy()[steps], [0.01, 0.02, 0.03, 0.04], atol=1e-9)
+
+
+def test_simulation_is_differentiable_in_delta3():
+    """DESIGN.md: no Python branching, so a study can tune δ₃ by gradient through the scan."""
+    exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.t_final": 1.0, "metrics.t_eval": 0.5,
+                                                              "metrics.t_end": 1.0}))
+    sim = exp.simulator()
+    p = exp.base_params()
+
+    def rms(d3):
+        return sim(dict(p, delta3=d3))[0]["rms_error"]
+
+    g = float(jax.jit(jax.grad(rms))(0.01))
+    h = 1e-4
+    fd = (float(rms(0.01 + h)) - float(rms(0.01 - h))) / (2 * h)
+    assert np.isfinite(g) and g > 0  # a wider boundary layer lags more
+    assert_allclose(g, fd, rtol=0.05)
