@@ -37,9 +37,8 @@ class Design:
 
 def check_shapes(design: Design, dec: Decoupled):
     want = dict(L1=(dec.n1, dec.p1), L2=(dec.q, dec.q), F1=(1, dec.p1), F2=(1, dec.q))
-    bad = [f"{k} must be {s[0]}×{s[1]}, got {np.shape(getattr(design, k))[0]}×"
-           f"{np.shape(getattr(design, k))[1] if np.ndim(getattr(design, k)) > 1 else 1}"
-           for k, s in want.items() if np.shape(getattr(design, k)) != s]
+    bad = [f"{k} must be {r}×{c}, got shape {np.shape(getattr(design, k))}"
+           for k, (r, c) in want.items() if np.shape(getattr(design, k)) != (r, c)]
     if bad:
         raise ValueError("observer gains: " + "; ".join(bad) +
                          f" (n₁ = {dec.n1}, p₁ = {dec.p1}, q = {dec.q} for this system)")
