@@ -189,6 +189,8 @@ def _project_48(P, E, g):
     e = np.asarray(E, float).reshape(-1)
     r = g - P @ e
     ee = e @ e
+    if ee == 0.0:  # Ē = 0: (4.8) reads 0 = CᵀFᵀ, nothing to impose on P
+        return P
     D = (np.outer(r, e) + np.outer(e, r)) / ee - (e @ r) * np.outer(e, e) / ee ** 2
     return P + D
 
