@@ -1,0 +1,80 @@
+"""Vectorised chunk runner: `jit(vmap(simulate))` over a fixed batch of sample indices, sharded over devices.
+
+The compiled program takes the chunk's global sample indices (int64, sharded over the devices) and
+the shared params of one sample (replicated); each sample's varied leaves and noise key are drawn
+in the program itself from its index (`Study.sample`). So a chunk's rows are a function of its
+sample indices only, whatever the chunk size, the device count or the process that runs it.
+The batch is padded to a fixed size (a multiple of the device count), so one compiled program runs
+every chunk of a study, the short last one included.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+SAMPLE_AXIS = "samples"
+
+
+def cast_params(params: dict, dtype) -> dict:
+    """Float leaves to the study's dtype; integer leaves (the PRNG key) as they are."""
+    return jax.tree.map(lambda a: np.asarray(a, dtype) if np.issubdtype(np.asarray(a).dtype, np.floating)
+                        else np.asarray(a), params)
+
+
+class ChunkRunner:
+    """Compiled `vmap` of `i ↦ (simulate(sample(i)), drawn numbers)` for `batch` indices at a time
+    (rounded up to a multiple of the number of devices), the sample axis sharded over `devices`.
+
+    simulate: `params -> (metrics, trace)` of one sample (`Experiment.simulator()`).
+    sample:   `(i, shared) -> (columns, params)`, traceable (`Study.sample`).
+    shared:   one sample's full params dict (`Experiment.base_params()`), cast to `dtype`.
+    """
+
+    def __init__(self, simulate: Callable, sample: Callable, shared: dict, batch: int, devices=None,
+                 dtype=np.float64):
+        self.devices = list(devices if devices is not None else jax.devices())
+        nd = len(self.devices)
+        self.batch = -(-batch // nd) * nd
+        self.mesh = Mesh(np.array(self.devices), (SAMPLE_AXIS,))
+        self.sharded = NamedSharding(self.mesh, PartitionSpec(SAMPLE_AXIS))
+        self.replicated = NamedSharding(self.mesh, PartitionSpec())
+        self._shared = jax.device_put(cast_params(shared, dtype), self.replicated)
+
+        def one(i, s):
+            cols, params = sample(i, s)
+            return simulate(params)[0], cols
+
+        self._fn = jax.jit(jax.vmap(one, in_axes=(0, None)), in_shardings=(self.sharded, self.replicated),
+                           out_shardings=self.sharded)
+        self._compiled = None
+        self.compile_seconds = None
+
+    def compile(self) -> float:
+        """Lower and compile once (seconds); every later chunk reuses the executable."""
+        t0 = time.perf_counter()
+        idx = jax.ShapeDtypeStruct((self.batch,), np.int64, sharding=self.sharded)
+        self._compiled = self._fn.lower(idx, self._shared).compile()
+        self.compile_seconds = time.perf_counter() - t0
+        return self.compile_seconds
+
+    def submit(self, samples: np.ndarray):
+        """Dispatch one chunk of global sample indices (≤ batch; padded with copies of the last one).
+        Returns a handle for `result`; the computation runs asynchronously meanwhile."""
+        if self._compiled is None:
+            self.compile()
+        samples = np.asarray(samples, np.int64)
+        n = len(samples)
+        if not 0 < n <= self.batch:
+            raise ValueError(f"chunk of {n} samples does not fit the compiled batch of {self.batch}")
+        idx = np.concatenate([samples, np.repeat(samples[-1:], self.batch - n)])
+        return n, self._compiled(jax.device_put(idx, self.sharded), self._shared)
+
+    @staticmethod
+    def result(handle) -> tuple[dict, dict]:
+        """Wait for a submitted chunk: (metrics, drawn numbers) as NumPy arrays of its real samples."""
+        n, out = handle
+        return jax.tree.map(lambda a: np.asarray(a)[:n], out)
