@@ -26,3 +26,10 @@ from .system import AssumptionError, InputLaw, System, linear_system  # noqa: E4
 __all__ = ["AssumptionError", "ConfigError", "Decoupled", "Design", "Experiment", "InputLaw",
            "MetricSpec", "System", "decouple", "example_61", "example_62", "linear_system",
            "load_config", "make_simulator", "stability_warning"]
+
+# issue 3: synthesis (4.6)–(4.8) and the design checks of Sections 2–4
+from .checks import Check, DesignReport, admissibility, check_design  # noqa: E402
+from .synthesis import constrained_lyap, invariant_zeros, lyap, obsv, place, synthesize  # noqa: E402
+
+__all__ += ["Check", "DesignReport", "admissibility", "check_design", "constrained_lyap", "invariant_zeros",
+            "lyap", "obsv", "place", "synthesize"]
