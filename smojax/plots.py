@@ -1,6 +1,12 @@
-"""Figures of a single run, like the paper's Figures 1–14. Each function takes `ax=` and returns the figure."""
+"""Figures of a single run, like the paper's Figures 1–14.
+
+Each `plot_*` function takes a trace DataFrame (the columns of `trace.parquet`: t, fault, fault_hat,
+sigma1, x1..xn, x1_hat..xn_hat, …), draws on `ax=` (a new figure when None) and returns the figure.
+`run_figures` writes the whole set as small PNGs (see `save_png`). Headless: the Agg backend.
+"""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -9,74 +15,158 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+FIGSIZE = (6.4, 2.5)
+DPI = 90
+TRUE = dict(color="0.15", lw=1.1, ls="-")      # the paper: solid for the true signal …
+ESTIMATE = dict(color="tab:red", lw=1.3, ls=":")  # … dotted for its estimate
+ERROR = dict(color="tab:blue", lw=0.9)
 
-def _ax(ax, figsize=(7, 3)):
+plt.rcParams.update({"font.size": 8, "axes.titlesize": 9, "axes.labelsize": 8, "legend.fontsize": 7,
+                     "axes.grid": True, "grid.alpha": 0.3, "grid.linewidth": 0.5})
+
+
+def _ax(ax, figsize=FIGSIZE):
     if ax is None:
         fig, ax = plt.subplots(figsize=figsize, constrained_layout=True)
     return ax.figure, ax
 
 
-def plot_state(df, i, ax=None):
-    """State x_i (solid) and its estimate x̂_i (dotted), as Figures 1–3."""
+def save_png(fig, path, dpi: int = DPI, colors: int = 256) -> Path:
+    """Save `fig` as a compact PNG: rendered at `dpi`, reduced to a `colors`-entry palette, optimised.
+
+    Line plots and heatmaps lose nothing visible in the palette and come out 2–4× smaller, which keeps
+    report folders small enough for git (issue 5). Closes the figure.
+    """
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
+    plt.close(fig)
+    buf.seek(0)
+    with Image.open(buf) as im:
+        im = im.convert("RGB").quantize(colors=colors, method=Image.Quantize.MEDIANCUT,
+                                        dither=Image.Dither.NONE)
+        im.save(path, format="PNG", optimize=True)
+    return path
+
+
+def _state_label(i, names=None):
+    sym = f"$x_{{{i}}}$"
+    return f"{sym} ({names[i - 1]})" if names and len(names) >= i else sym
+
+
+def _shade_window(ax, window):
+    if window is not None:
+        ax.axvspan(*window, color="tab:orange", alpha=0.08, lw=0, label="metric window W")
+
+
+def plot_state(df, i, ax=None, names=None):
+    """State x_i (solid) and its estimate x̂_i = (T⁻¹ẑ)_i (dotted), as Figures 1–3."""
     fig, ax = _ax(ax)
-    ax.plot(df["t"], df[f"x{i}"], "-", lw=1.2, label=f"$x_{i}$")
-    ax.plot(df["t"], df[f"x{i}_hat"], ":", lw=1.6, label=f"$\\hat x_{i}$")
-    ax.set(xlabel="t [s]", ylabel=f"$x_{i}$", title=f"state $x_{i}$ and its estimate")
+    ax.plot(df["t"], df[f"x{i}"], **TRUE, label=f"$x_{{{i}}}$")
+    ax.plot(df["t"], df[f"x{i}_hat"], **ESTIMATE, label=f"$\\hat x_{{{i}}}$")
+    ax.set(xlabel="time t [s]", ylabel=_state_label(i, names),
+           title=f"state $x_{{{i}}}$ (solid) and its estimate $\\hat x_{{{i}}}$ (dotted)")
     ax.legend(loc="best")
     return fig
 
 
-def plot_state_error(df, i, ax=None):
+def plot_state_error(df, i, ax=None, names=None):
     """Estimation error x̂_i − x_i, as Figures 4–6."""
     fig, ax = _ax(ax)
-    ax.plot(df["t"], df[f"x{i}_hat"] - df[f"x{i}"], lw=1.0)
-    ax.set(xlabel="t [s]", ylabel=f"$\\hat x_{i} - x_{i}$", title=f"estimation error of $x_{i}$")
+    e = df[f"x{i}_hat"] - df[f"x{i}"]
+    ax.plot(df["t"], e, **ERROR)
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set(xlabel="time t [s]", ylabel=f"$\\hat x_{{{i}}} - x_{{{i}}}$",
+           title=f"estimation error of {_state_label(i, names)}")
     return fig
 
 
-def plot_fault(df, ax=None):
-    """Fault f_a (solid) and its reconstruction f̂_a (dotted), as Figures 7, 9, 11, 13."""
+def plot_fault(df, ax=None, t0=None):
+    """Fault f_a (solid) and its reconstruction f̂_a from w_σ₁ (5.1) (dotted), as Figures 7, 9, 11, 13."""
     fig, ax = _ax(ax)
-    ax.plot(df["t"], df["fault"], "-", lw=1.2, label="$f_a$")
-    ax.plot(df["t"], df["fault_hat"], ":", lw=1.6, label="$\\hat f_a$")
-    ax.set(xlabel="t [s]", ylabel="fault", title="fault and its reconstruction (5.1)")
+    ax.plot(df["t"], df["fault"], **TRUE, label="fault $f_a$")
+    ax.plot(df["t"], df["fault_hat"], **ESTIMATE, label="reconstruction $\\hat f_a$")
+    if t0 is not None and t0 > 0:
+        ax.axvline(t0, color="0.5", lw=0.6, ls="--", label=f"fault onset t = {t0:g} s")
+    ax.set(xlabel="time t [s]", ylabel="$f_a$, $\\hat f_a$",
+           title="fault $f_a$ (solid) and its reconstruction $\\hat f_a$ (5.1) (dotted)")
     ax.legend(loc="best")
     return fig
 
 
-def plot_fault_error(df, ax=None):
-    """Reconstruction error f̂_a − f_a, as Figures 8, 10, 12, 14."""
+def plot_fault_error(df, ax=None, window=None):
+    """Reconstruction error f̂_a − f_a, as Figures 8, 10, 12, 14.
+
+    `window` = (t_eval, t_end) shades the metric window; when the initial transient is over 10× the
+    error inside the window, the y axis is zoomed on the window (the title says so).
+    """
     fig, ax = _ax(ax)
-    ax.plot(df["t"], df["fault_hat"] - df["fault"], lw=1.0)
-    ax.set(xlabel="t [s]", ylabel="$\\hat f_a - f_a$", title="fault reconstruction error")
+    t = df["t"].to_numpy()
+    e = (df["fault_hat"] - df["fault"]).to_numpy()
+    ax.plot(t, e, **ERROR)
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    _shade_window(ax, window)
+    title = "fault reconstruction error $\\hat f_a - f_a$"
+    if window is not None:
+        inside = e[(t >= window[0]) & (t <= window[1]) & np.isfinite(e)]
+        full = np.nanmax(np.abs(e)) if np.isfinite(e).any() else 0.0
+        if inside.size and 0 < np.max(np.abs(inside)) and full > 10 * np.max(np.abs(inside)):
+            lim = 1.6 * np.max(np.abs(inside))
+            ax.set_ylim(-lim, lim)
+            title += " (zoomed on W; the initial transient is clipped)"
+        ax.legend(loc="upper right")
+    ax.set(xlabel="time t [s]", ylabel="$\\hat f_a - f_a$", title=title)
     return fig
 
 
 def plot_sigma(df, band, ax=None):
     """Sliding variable σ₁ = F₁(v̂₁ − v₁) (4.20) with the reach band ±band (symlog axis)."""
     fig, ax = _ax(ax)
-    ax.plot(df["t"], df["sigma1"], lw=1.0, label="$\\sigma_1$")
-    ax.axhspan(-band, band, color="tab:green", alpha=0.2, label=f"band ±{band:g}")
+    ax.plot(df["t"], df["sigma1"], color="tab:purple", lw=0.9, label="$\\sigma_1$")
+    ax.axhspan(-band, band, color="tab:green", alpha=0.2, lw=0, label=f"band $|\\sigma_1| \\leq$ {band:g}")
     ax.set_yscale("symlog", linthresh=max(band / 10, 1e-12))
-    ax.set(xlabel="t [s]", ylabel="$\\sigma_1$", title="sliding variable $\\sigma_1$")
+    ax.set(xlabel="time t [s]", ylabel="$\\sigma_1$ (symlog)",
+           title="sliding variable $\\sigma_1 = F_1(\\hat v_1 - v_1)$ (4.20) and its band")
     ax.legend(loc="best")
     return fig
 
 
-def run_figures(df, outdir: Path, band: float, title: str = "") -> list[str]:
-    """Write every run figure as PNG into `outdir`; returns the file names."""
+def n_states(df) -> int:
+    """Number n of plant states in a trace (columns x1..xn)."""
+    return sum(1 for c in df.columns if c.startswith("x") and c[1:].isdigit())
+
+
+RUN_FIGURES = {
+    "state_x{i}.png": "State $x_i$ and its estimate (as the paper's Figures 1–3).",
+    "state_error_x{i}.png": "Estimation error of $x_i$ (Figures 4–6).",
+    "fault.png": "Fault and its reconstruction (Figures 7, 9, 11, 13).",
+    "fault_error.png": "Reconstruction error (Figures 8, 10, 12, 14).",
+    "sigma1.png": "Sliding variable σ₁ and its reach band.",
+}
+
+
+def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | None = None,
+                window: tuple[float, float] | None = None, names=None, dpi: int = DPI) -> list[str]:
+    """Write every run figure as PNG into `outdir`; returns the file names, in reading order.
+
+    df: the trace; band: the σ₁ reach band (metrics.band_rel·δ₃); title: a suptitle (the run's name);
+    t0: the fault onset; window: the metric window (t_eval, t_end); names: state names.
+    """
     outdir = Path(outdir)
-    n = sum(1 for c in df.columns if c.startswith("x") and c[1:].isdigit())
     figs = {}
-    for i in range(1, n + 1):
-        figs[f"state_x{i}.png"] = plot_state(df, i)
-        figs[f"state_error_x{i}.png"] = plot_state_error(df, i)
-    figs["fault.png"] = plot_fault(df)
-    figs["fault_error.png"] = plot_fault_error(df)
-    figs["sigma1.png"] = plot_sigma(df, band)
+    for i in range(1, n_states(df) + 1):
+        figs[f"state_x{i}.png"] = plot_state(df, i, names=names)
+    for i in range(1, n_states(df) + 1):
+        figs[f"state_error_x{i}.png"] = plot_state_error(df, i, names=names)
+    figs["fault.png"] = plot_fault(df, t0=t0)
+    figs["fault_error.png"] = plot_fault_error(df, window=window)
+    if "sigma1" in df:
+        figs["sigma1.png"] = plot_sigma(df, band)
     for name, fig in figs.items():
         if title:
-            fig.suptitle(title, fontsize=9)
-        fig.savefig(outdir / name, dpi=90)
-        plt.close(fig)
-    return sorted(figs)
+            fig.suptitle(title, fontsize=8, x=0.01, ha="left", color="0.4")
+        save_png(fig, outdir / name, dpi=dpi)
+    return list(figs)
