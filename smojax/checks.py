@@ -555,8 +555,9 @@ def render(r: DesignReport) -> str:
 
 
 def design_command(cfg: dict, args) -> int:
-    """`smojax design CONFIG [--out PATH]`: print the report, write design.json; exit 0 if the
-    design is admissible, 1 if not (2 is left for errors in the input)."""
+    """`smojax design CONFIG [--out PATH]`: print the report, write <config stem>.design.json beside
+    the config (one per experiment file, so that files in one folder do not overwrite each other's);
+    exit 0 if the design is admissible, 1 if not (2 is left for errors in the input)."""
     report = check_design(cfg)
     print(report.text())
     out = getattr(args, "out", None)
@@ -565,7 +566,7 @@ def design_command(cfg: dict, args) -> int:
         if path.is_dir() or path.suffix.lower() != ".json":
             path = path / "design.json"
     else:
-        path = Path(args.config).resolve().parent / "design.json"
+        path = Path(args.config).resolve().with_suffix(".design.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     report.to_json(path)
     print(f"\nwritten {path}")

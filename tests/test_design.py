@@ -238,7 +238,7 @@ def test_cli_design_writes_json(tmp_path, capsys):
     assert main(["design", str(cfg), "--set", "design.gamma3=0.4272", "--set", "design.gamma4=0.5"]) == 0
     out = capsys.readouterr().out
     assert "Verdict: admissible" in out and "P1 = [[0.3, -0.1], [-0.1, 0.1]]" in out
-    data = json.loads((tmp_path / "design.json").read_text())
+    data = json.loads((tmp_path / "ex61.design.json").read_text())
     assert data["admissible"] is True
     assert_allclose(data["certificates"]["1"]["P"], [[0.3, -0.1], [-0.1, 0.1]], atol=1e-12)
     assert {c["name"] for c in data["checks"]} >= {"Assumption 2.1", "Assumption 4.4, subsystem 1"}
