@@ -270,14 +270,17 @@ def scenario_keys(grid_keys) -> list[str]:
     return [k for k in grid_keys if not k.startswith(("observer.", "solver."))]
 
 
-def best_settings(summary: pd.DataFrame, grid_keys: list[str], chatter_limit: float = DEFAULT_CHATTER_LIMIT
-                  ) -> pd.DataFrame:
-    """Per scenario (each value of the non-design grid dimensions, e.g. each noise level): the grid
-    point with the lowest median rms_error among those whose median chatter_tv ≤ chatter_limit and
-    with no diverged sample. When none qualifies, the lowest-chatter point, with meets_limit False."""
-    groups = scenario_keys(grid_keys)
+def best_settings(summary: pd.DataFrame, grid_keys: list[str], chatter_limit: float = DEFAULT_CHATTER_LIMIT,
+                  groups: list[str] | None = None) -> pd.DataFrame:
+    """Per scenario (each value of the non-design grid dimensions, e.g. each noise level; or of
+    `groups`, columns of summary): the grid point with the lowest median rms_error among those whose
+    median chatter_tv ≤ chatter_limit and with no diverged sample. When none qualifies, the
+    lowest-chatter point, with meets_limit False."""
+    if groups is None:
+        groups = scenario_keys(grid_keys)
     design = [k for k in grid_keys if k not in groups]
-    cols = ["grid_point", *groups, *design, "rms_error_p50", "rms_error_p95", "chatter_tv_p50",
+    extra = [f"{g} range" for g in groups if f"{g} range" in summary]
+    cols = ["grid_point", *groups, *extra, *design, "rms_error_p50", "rms_error_p95", "chatter_tv_p50",
             "diverged_fraction", "n_samples"]
     cols = [c for c in cols if c in summary]
     rows = []
@@ -296,9 +299,27 @@ def best_settings(summary: pd.DataFrame, grid_keys: list[str], chatter_limit: fl
             meets = False
         rows.append({**best[cols].to_dict(), "meets_limit": meets})
     out = pd.DataFrame(rows, columns=[*cols, "meets_limit"])
-    if "grid_point" in out:
-        out["grid_point"] = out["grid_point"].astype(int)
+    for c in ("grid_point", "n_samples"):
+        if c in out:
+            out[c] = out[c].astype(int)
     return out
+
+
+def binned_summary(samples: pd.DataFrame, grid_keys: list[str], key: str = "noise.amplitude",
+                   n_bins: int = 3) -> pd.DataFrame | None:
+    """Summary per (grid point, level of a random parameter): the samples are split into `n_bins`
+    quantile bins of `key` (e.g. the noise amplitude drawn per sample). The column `key` holds the
+    bin's median value, `key + " range"` its range. None when `key` does not vary in `samples`."""
+    if key not in samples or samples[key].nunique() < 2:
+        return None
+    bins = pd.qcut(samples[key], n_bins, duplicates="drop")
+    parts = []
+    for _, part in samples.groupby(bins.cat.codes, sort=True):
+        summ = summarise(part, grid_keys)
+        summ[key] = part[key].median()
+        summ[f"{key} range"] = f"{fmt(part[key].min())} … {fmt(part[key].max())}"
+        parts.append(summ)
+    return pd.concat(parts, ignore_index=True)
 
 
 def _sweep_grid_keys(meta: dict, summary: pd.DataFrame | None, samples: pd.DataFrame | None) -> list[str]:
@@ -578,7 +599,7 @@ def _sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc
     if summary is None or summary.empty:
         doc.p("No grid point has results yet: nothing to draw.")
         return doc, f"Sweep {name}"
-    _sweep_findings(doc, summary, grid_keys, meta, cfg, chatter_limit, path)
+    _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, path)
     _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_limit, path, dpi)
     return doc, f"Sweep {name}"
 
@@ -599,11 +620,25 @@ def _point_ratio(summary, meta, cfg):
     return np.broadcast_to(np.asarray(dt) * np.asarray(rho1) * abs(c["m1"]) / np.asarray(d3), (len(summary),))
 
 
-def _sweep_findings(doc, summary, grid_keys, meta, cfg, chatter_limit, path):
-    best = best_settings(summary, grid_keys, chatter_limit)
-    best.to_csv(path / "best_settings.csv", index=False)
+def _noise_levels(summary, samples, grid_keys):
+    """(summary with one row per grid point and noise level, grouping keys, how the levels were made)."""
     groups = scenario_keys(grid_keys)
+    if groups or samples is None:
+        return summary, groups, ""
+    binned = binned_summary(samples, [k for k in grid_keys if k in samples])
+    if binned is None:
+        return summary, groups, ""
+    return binned, ["noise.amplitude"], ("the noise amplitude is drawn per sample, so the samples are split "
+                                         "into three equally populated noise levels (range in the table)")
+
+
+def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, path):
+    levels, groups, how = _noise_levels(summary, samples, grid_keys)
+    best = best_settings(levels, grid_keys, chatter_limit, groups=groups)
+    best.to_csv(path / "best_settings.csv", index=False)
     per = ("per " + ", ".join(f"`{g}`" for g in groups)) if groups else "over the whole grid"
+    if how:
+        per += f" ({how})"
     doc.table(best, f"Best setting {per}: lowest median rms_error among the grid points whose median "
                     f"chatter_tv ≤ {chatter_limit:g} /s and with no diverged sample (meets_limit False: none "
                     f"qualifies; the lowest-chatter point is shown). Also in best_settings.csv.")
@@ -676,24 +711,28 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
 
         xd = "observer.delta3" if "observer.delta3" in grid_keys else x
         group = "noise.amplitude" if "noise.amplitude" in grid_keys and xd != "noise.amplitude" else None
-        part, fixed = _fix_other_dims(summary, grid_keys, (xd, group), cfg)
-        fig = sweep_plots.error_vs(part, xd, "rms_error", group=group, scales=scales)
+        levels, how = summary, ""
+        if group is None:
+            levels, groups_, how = _noise_levels(summary, samples, grid_keys)
+            group = groups_[0] if groups_ and groups_[0] != xd else None
+        part, fixed = _fix_other_dims(levels, grid_keys, (xd, group), cfg)
+        fig = sweep_plots.error_vs(part, xd, "rms_error", group=group, scales=scales, approx=bool(how))
         save_png(fig, path / "error_vs_delta3.png", dpi=dpi)
         doc.fig("error_vs_delta3.png", f"Median rms_error against `{xd}`"
-                + (f" for each noise level `{group}`" if group else "")
+                + (f" for each noise level `{group}`" if group else "") + (f" ({how})" if how else "")
                 + ", shaded p5–p95 over the samples" + (f"; {fixed}" if fixed else "") + ".")
 
-    groups = scenario_keys(grid_keys)
+    levels, groups, how = _noise_levels(summary, samples, grid_keys)
     group = groups[0] if groups else None
     design = [k for k in grid_keys if k not in groups]
-    fig = sweep_plots.tradeoff(summary, group=group, colour_by=(design[0] if design and group is None else None),
-                               chatter_limit=chatter_limit)
+    fig = sweep_plots.tradeoff(levels, group=group, colour_by=(design[0] if design and group is None else None),
+                               chatter_limit=chatter_limit, approx=bool(how))
     save_png(fig, path / "tradeoff.png", dpi=dpi)
     doc.fig("tradeoff.png", "Precision against chattering: each grid point is one marker (median chatter_tv, "
-            "median rms_error); the line is the Pareto front (no grid point is better in both)"
-            + (f", one per `{group}`" if group else "") + f"; dashed: the chatter limit {chatter_limit:g} /s of "
-            "the best-setting table" + (f"; other scenario dimensions {groups[1:]} are pooled" if len(groups) > 1
-                                         else "") + ".")
+            "median rms_error)" + (" per noise level" if how else "") + "; the line is the Pareto front (no grid "
+            "point is better in both)" + (f", one per `{group}`" if group else "") + (f" ({how})" if how else "")
+            + f"; dashed: the chatter limit {chatter_limit:g} /s of the best-setting table"
+            + (f"; other scenario dimensions {groups[1:]} are pooled" if len(groups) > 1 else "") + ".")
     if samples is not None and "rms_error" in samples and np.isfinite(samples["rms_error"]).any():
         fig = _histogram(samples)
         save_png(fig, path / "rms_error_histogram.png", dpi=dpi)

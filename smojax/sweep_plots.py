@@ -136,9 +136,9 @@ def heatmap(summary: pd.DataFrame, x: str, y: str | None, value: str, *, ax=None
             if np.isfinite(v):
                 lum = np.dot(cm(norm(v))[:3], (0.299, 0.587, 0.114))
                 ax.text(xs[c], ys[r], fmt(v), ha="center", va="center", fontsize=6,
-                        color="white" if lum < 0.5 else "black")
+                        color="white" if lum < 0.5 else "black", in_layout=False)
             else:
-                ax.text(xs[c], ys[r], "n/a", ha="center", va="center", fontsize=6, color="0.4")
+                ax.text(xs[c], ys[r], "n/a", ha="center", va="center", fontsize=6, color="0.4", in_layout=False)
     ax.set_xlabel(key_label(x))
     if y is None:
         ax.set_yticks([])
@@ -199,11 +199,18 @@ def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None,
         if gamma2 is None:
             notes.append("γ₂ (the fault bound) is not known, so ρ₁ = γ₂ is not drawn.")
         else:
-            (ax.axvline if x == "observer.rho1" else ax.axhline)(gamma2, color="white", lw=2.2)
-            (ax.axvline if x == "observer.rho1" else ax.axhline)(gamma2, color="crimson", lw=1.2, ls="--")
-            handles.append(Line2D([], [], color="crimson", ls="--", label=f"$\\rho_1 = \\gamma_2$ = {gamma2:g}"))
-            notes.append(f"Dashed red: ρ₁ = γ₂ = {gamma2:g}; the paper's sufficient condition ρ₁ > γ₂ holds "
-                         f"on the side of larger ρ₁.")
+            lo, hi = ax.get_xlim() if x == "observer.rho1" else ax.get_ylim()
+            if not lo < gamma2 < hi:
+                notes.append(f"ρ₁ = γ₂ = {gamma2:g} lies outside the map: the paper's sufficient condition "
+                             f"ρ₁ > γ₂ {'holds at every' if gamma2 <= lo else 'fails at every'} grid point.")
+            else:
+                draw = ax.axvline if x == "observer.rho1" else ax.axhline
+                draw(gamma2, color="white", lw=2.2)
+                draw(gamma2, color="crimson", lw=1.2, ls="--")
+                handles.append(Line2D([], [], color="crimson", ls="--",
+                                      label=f"$\\rho_1 = \\gamma_2$ = {gamma2:g}"))
+                notes.append(f"Dashed red: ρ₁ = γ₂ = {gamma2:g}; the paper's sufficient condition ρ₁ > γ₂ "
+                             f"holds on the side of larger ρ₁.")
     involved = {"solver.dt", "observer.rho1", "observer.delta3"} & {x, y}
     ref = limit is None
     lim = REFERENCE_LIMIT[1] if ref else limit
@@ -227,8 +234,9 @@ def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None,
                          f"dt·ρ₁m₁/δ₃ = {lim:g} (ratio {R.min():.3g} … {R.max():.3g}).")
         else:
             ls = ":" if ref else "-"
-            with plt.rc_context({"hatch.color": (0, 0, 0, 0.4), "hatch.linewidth": 0.6}):
-                ax.contourf(GX, GY, R, levels=[lim, np.inf], colors="none", hatches=["/"])
+            if not ref:
+                with plt.rc_context({"hatch.color": (0, 0, 0, 0.4), "hatch.linewidth": 0.6}):
+                    ax.contourf(GX, GY, R, levels=[lim, np.inf], colors="none", hatches=["/"])
             ax.contour(GX, GY, R, levels=[lim], colors="white", linewidths=2.4)
             ax.contour(GX, GY, R, levels=[lim], colors="black", linewidths=1.2, linestyles=ls)
             ax.set_xlim(x0, x1)
@@ -236,12 +244,15 @@ def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None,
             what = (f"RK4 stability limit dt·ρ₁m₁/δ₃ = {lim:g} (reference; the semi-implicit scheme has none)"
                     if ref else f"{scheme or 'explicit'} stability limit dt·ρ₁m₁/δ₃ = {lim:g}")
             handles.append(Line2D([], [], color="black", ls=ls, label="dt$\\rho_1 m_1/\\delta_3$ = " + f"{lim:g}"
-                                  + (" (RK4, ref.)" if ref else "") + "; hatched: past it"))
+                                  + (" (RK4, for reference)" if ref else "; hatched: past it")))
             notes.append(f"Black {'dotted' if ref else 'solid'}: {what}, with m₁ = F₁C̄₁₁Ē₁ = {m1:g}; "
-                         f"the hatched side (smaller δ₃, larger ρ₁ or dt) is past it.")
+                         f"the {'' if ref else 'hatched '}side of smaller δ₃ (larger ρ₁ or dt) is past it.")
     if handles and legend:
         ax.legend(handles=handles, loc="lower left", fontsize=6, framealpha=0.85)
     return notes, handles
+
+
+_RATIO_KEYS = {"solver.dt": "dt", "observer.rho1": "rho1", "observer.delta3": "delta3"}
 
 
 def facet_values(summary, facet):
@@ -268,7 +279,10 @@ def heatmap_figure(summary, x, y, value, *, facet=None, scales=None, conditions=
         if v is not None:
             ax.set_title(f"{key_label(facet)} = {fmt(v)}")
         if conditions is not None:
-            more, handles = draw_conditions(ax, x, y, legend=False, **conditions)
+            cond = dict(conditions)
+            if v is not None and facet in _RATIO_KEYS:  # the panel's own dt, ρ₁ or δ₃
+                cond[_RATIO_KEYS[facet]] = float(v)
+            more, handles = draw_conditions(ax, x, y, legend=False, **cond)
             notes += [s for s in more if s not in notes]
     if conditions is not None and handles:
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=7, frameon=False)
@@ -277,8 +291,9 @@ def heatmap_figure(summary, x, y, value, *, facet=None, scales=None, conditions=
     return fig, notes
 
 
-def error_vs(summary, x: str, metric: str = "rms_error", *, group=None, ax=None, scales=None):
-    """Median of `metric` against grid dimension x, one line per value of `group`, p5–p95 bands shaded."""
+def error_vs(summary, x: str, metric: str = "rms_error", *, group=None, ax=None, scales=None, approx=False):
+    """Median of `metric` against grid dimension x, one line per value of `group`, p5–p95 bands shaded.
+    approx: the group values are bin medians of a random parameter (labelled "≈")."""
     fig, ax = _ax(ax, figsize=(5.6, 3.2))
     colours = plt.get_cmap("plasma")
     gv = facet_values(summary, group)
@@ -287,7 +302,7 @@ def error_vs(summary, x: str, metric: str = "rms_error", *, group=None, ax=None,
         part = part.groupby(x, as_index=False)[[f"{metric}_p5", f"{metric}_p50", f"{metric}_p95"]].median()
         part = part.sort_values(x)
         c = colours(0.1 + 0.75 * j / max(1, len(gv) - 1)) if g is not None else "tab:blue"
-        lab = "median" if g is None else f"{key_label(group)} = {fmt(g)}"
+        lab = "median" if g is None else f"{key_label(group)} {'≈' if approx else '='} {fmt(g)}"
         ax.plot(part[x], part[f"{metric}_p50"], "o-", color=c, ms=3, lw=1.2, label=lab)
         ax.fill_between(part[x], part[f"{metric}_p5"], part[f"{metric}_p95"], color=c, alpha=0.18, lw=0)
     ax.set_xscale(_scale(x, scales, summary[x].to_numpy(float)))
@@ -313,7 +328,7 @@ def pareto_mask(cost1, cost2) -> np.ndarray:
 
 
 def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None,
-             x="chatter_tv_p50", y="rms_error_p50"):
+             x="chatter_tv_p50", y="rms_error_p50", approx=False):
     """Precision against chattering: each grid point one marker (median chatter_tv, median rms_error);
     the Pareto front (no point better in both) drawn per value of `group` (e.g. the noise level);
     markers coloured by `colour_by` (a grid dimension) when `group` is None."""
@@ -324,7 +339,7 @@ def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None
     for j, g in enumerate(gv):
         part = summary if g is None else summary[summary[group] == g]
         c = colours(0.1 + 0.75 * j / max(1, len(gv) - 1)) if g is not None else "tab:blue"
-        lab = "" if g is None else f"{key_label(group)} = {fmt(g)}"
+        lab = "" if g is None else f"{key_label(group)} {'≈' if approx else '='} {fmt(g)}"
         if g is None and colour_by is not None:
             sc = ax.scatter(part[x], part[y], c=part[colour_by], s=16, cmap="viridis", alpha=0.85,
                             norm=LogNorm() if (part[colour_by] > 0).all() else None, marker="o")
@@ -333,8 +348,9 @@ def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None
             ax.scatter(part[x], part[y], color=c, s=16, alpha=0.75, marker=markers[j % len(markers)],
                        label=lab or None)
         front = part[pareto_mask(part[x], part[y])].sort_values(x)
-        ax.step(front[x], front[y], where="post", color="black" if g is None else c, lw=1.2,
-                label="Pareto front" if j == 0 else None)
+        ax.step(front[x], front[y], where="post", color="black" if g is None else c, lw=1.2)
+        ax.scatter(front[x], front[y], s=42, facecolors="none", edgecolors="black", lw=0.8,
+                   label="Pareto front (ringed)" if j == 0 else None)
     if chatter_limit is not None:
         ax.axvline(chatter_limit, color="0.4", ls="--", lw=0.8, label=f"chatter limit {chatter_limit:g}/s")
     for ax_name, col in (("x", x), ("y", y)):
@@ -345,6 +361,6 @@ def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None
         elif v.size and np.all(v >= 0) and v.max() > 0 and ax_name == "x":
             ax.set_xscale("symlog", linthresh=max(v[v > 0].min(), 1e-12) if (v > 0).any() else 1e-12)
     ax.set(xlabel=metric_label(x), ylabel=metric_label(y),
-           title="precision against chattering (one marker per grid point)")
+           title="precision against chattering")
     ax.legend(loc="best")
     return fig

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from smojax.report import (DEFAULT_CHATTER_LIMIT, SWEEP_FIGURES, best_settings, make_report, read_folder,
-                           summarise)
+from smojax.report import (DEFAULT_CHATTER_LIMIT, SWEEP_FIGURES, best_settings, binned_summary, make_report,
+                           read_folder, summarise)
 from smojax.sweep_plots import pareto_mask
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -179,6 +179,21 @@ def test_best_settings_limit_and_fallback():
     ok = summary[summary["diverged_fraction"] == 0]
     assert set(loose["grid_point"]) == {int(ok.loc[g["rms_error_p50"].idxmin(), "grid_point"])
                                         for _, g in ok.groupby("noise.amplitude")}
+
+
+def test_best_setting_per_random_noise_level():
+    """Noise drawn per sample (not a grid dimension): the table has one row per noise tercile."""
+    s = _samples().drop(columns="noise.amplitude")
+    s["grid_point"] = s["grid_point"] // 2  # fold the noise dimension of the grid away
+    s["noise.amplitude"] = np.random.default_rng(1).uniform(0, 0.01, len(s))
+    grid = ["observer.delta3", "observer.rho1"]
+    levels = binned_summary(s, grid)
+    assert levels["noise.amplitude"].nunique() == 3 and "noise.amplitude range" in levels
+    best = best_settings(levels, grid, chatter_limit=np.inf, groups=["noise.amplitude"])
+    assert len(best) == 3 and best["meets_limit"].all()
+    for _, row in best.iterrows():
+        lv = levels[(levels["noise.amplitude"] == row["noise.amplitude"]) & (levels["diverged_fraction"] == 0)]
+        assert row["rms_error_p50"] == lv["rms_error_p50"].min()
 
 
 def test_summarise_and_pareto():
