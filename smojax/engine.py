@@ -1,6 +1,6 @@
 """Vectorised chunk runner: `jit(vmap(simulate))` over a fixed batch of sample indices, sharded over devices.
 
-The compiled program takes the chunk's global sample indices (int64, sharded over the devices) and
+The compiled program takes the chunk's global sample indices (integers, sharded over the devices) and
 the shared params of one sample (replicated); each sample's varied leaves and noise key are drawn
 in the program itself from its index (`Study.sample`). So a chunk's rows are a function of its
 sample indices only, whatever the chunk size, the device count or the process that runs it.
@@ -15,6 +15,8 @@ from typing import Callable
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import distributed
 
 SAMPLE_AXIS = "samples"
 
@@ -37,6 +39,10 @@ class ChunkRunner:
     def __init__(self, simulate: Callable, sample: Callable, shared: dict, batch: int, devices=None,
                  dtype=np.float64):
         self.devices = list(devices if devices is not None else jax.devices())
+        # A float32 study is traced with x64 off, so that every default dtype inside the simulation
+        # (zeros, PRNG draws, Python scalars) is 32-bit too; its sample index is then int32.
+        self.x64 = np.dtype(dtype) == np.float64
+        self.index_dtype = np.int64 if self.x64 else np.int32
         nd = len(self.devices)
         self.batch = -(-batch // nd) * nd
         self.mesh = Mesh(np.array(self.devices), (SAMPLE_AXIS,))
@@ -56,8 +62,9 @@ class ChunkRunner:
     def compile(self) -> float:
         """Lower and compile once (seconds); every later chunk reuses the executable."""
         t0 = time.perf_counter()
-        idx = jax.ShapeDtypeStruct((self.batch,), np.int64, sharding=self.sharded)
-        self._compiled = self._fn.lower(idx, self._shared).compile()
+        idx = jax.ShapeDtypeStruct((self.batch,), self.index_dtype, sharding=self.sharded)
+        with jax.enable_x64(self.x64):
+            self._compiled = self._fn.lower(idx, self._shared).compile()
         self.compile_seconds = time.perf_counter() - t0
         return self.compile_seconds
 
@@ -70,11 +77,13 @@ class ChunkRunner:
         n = len(samples)
         if not 0 < n <= self.batch:
             raise ValueError(f"chunk of {n} samples does not fit the compiled batch of {self.batch}")
-        idx = np.concatenate([samples, np.repeat(samples[-1:], self.batch - n)])
-        return n, self._compiled(jax.device_put(idx, self.sharded), self._shared)
+        idx = np.concatenate([samples, np.repeat(samples[-1:], self.batch - n)]).astype(self.index_dtype)
+        # Each process puts only the indices of its own devices (no cross-process check, unlike
+        # device_put), so in a multi-process run it computes only its own samples.
+        return n, self._compiled(distributed.shard_samples(lambda rows: rows, idx, self.sharded), self._shared)
 
     @staticmethod
     def result(handle) -> tuple[dict, dict]:
         """Wait for a submitted chunk: (metrics, drawn numbers) as NumPy arrays of its real samples."""
         n, out = handle
-        return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+        return jax.tree.map(lambda a: a[:n], distributed.gather(out))  # all processes' rows

@@ -136,7 +136,7 @@ class Study:
         return {d.key: d.grid_values[i] for d, i in zip(self.grid, idx)}
 
     def sample(self, i, base: dict) -> tuple[dict, dict]:
-        """Traceable: (drawn number of every dimension {key: float64}, params) of global sample i.
+        """Traceable: (drawn number of every dimension {key: scalar}, params) of global sample i.
 
         `base` is one sample's params (jnp leaves); the varied leaves are replaced, the noise key is
         sample_key(seed, i). Pure JAX, so it runs inside the compiled chunk (`vmap` over i).
@@ -147,7 +147,7 @@ class Study:
             idx.append(rem % size)
             rem = rem // size
         for d, j in zip(self.grid, reversed(idx)):
-            cols[d.key] = jnp.asarray(d.grid_values, jnp.float64)[j]
+            cols[d.key] = jnp.asarray(d.grid_values, _real())[j]
         key = sample_key(self.seed, i)
         draw_key = jax.random.fold_in(key, DRAW_TAG)
         for d in self.random:
@@ -159,7 +159,7 @@ class Study:
                 node[p] = dict(node[p])
                 node = node[p]
             old = jnp.asarray(node[d.path[-1]])
-            leaf, x = old.astype(jnp.float64), cols[d.key]
+            leaf, x = old.astype(_real()), cols[d.key]
             if d.index is None:
                 new = leaf * x if d.relative else jnp.full_like(leaf, x)
             else:
@@ -194,16 +194,22 @@ def _as_args(args):
     return tuple(float(a) for a in args)
 
 
+def _real():
+    """float64, or float32 where a float32 study is traced with x64 off (`engine.ChunkRunner`)."""
+    return jax.dtypes.canonicalize_dtype(jnp.float64)
+
+
 def _draw(dist, args, k):
-    """One float64 draw of a random dimension from its own key."""
+    """One draw of a random dimension from its own key (in the traced precision)."""
+    f = _real()
     if dist == "uniform":
-        return args[0] + (args[1] - args[0]) * jax.random.uniform(k, (), jnp.float64)
+        return args[0] + (args[1] - args[0]) * jax.random.uniform(k, (), f)
     if dist == "log_uniform":
         lo, hi = math.log(args[0]), math.log(args[1])
-        return jnp.exp(lo + (hi - lo) * jax.random.uniform(k, (), jnp.float64))
+        return jnp.exp(lo + (hi - lo) * jax.random.uniform(k, (), f))
     if dist == "normal":
-        return args[0] + args[1] * jax.random.normal(k, (), jnp.float64)
-    return jnp.asarray(args, jnp.float64)[jax.random.randint(k, (), 0, len(args))]
+        return args[0] + args[1] * jax.random.normal(k, (), f)
+    return jnp.asarray(args, f)[jax.random.randint(k, (), 0, len(args))]
 
 
 def _get(tree, path):
@@ -212,12 +218,19 @@ def _get(tree, path):
     return np.asarray(tree, np.float64)
 
 
+def _is_param_key(key: str) -> bool:
+    m = _ELEMENT.match(key)
+    name = m["base"] if m else key
+    return name in PARAM_PATHS or (name.startswith("system.physical.") and name.count(".") == 2)
+
+
 def _flatten(table: dict, prefix: str = "") -> dict:
-    """Nested TOML tables → {"dotted.key": spec}; a spec is a list or a table naming a distribution."""
+    """Nested TOML tables → {"dotted.key": spec}. A table is a spec when its path names a per-sample
+    key or it holds a distribution option; otherwise it is a namespace (`observer.rho1 = [...]`)."""
     out = {}
     for k, v in table.items():
         key = f"{prefix}{k}"
-        if isinstance(v, dict) and not (set(v) & set(GRID_KINDS + RANDOM_KINDS)):
+        if isinstance(v, dict) and not _is_param_key(key) and not (set(v) & set(GRID_KINDS + RANDOM_KINDS)):
             if not v:
                 raise ConfigError(f"sweep: '{key}' has no distribution; e.g. {{ uniform = [lo, hi] }}")
             out.update(_flatten(v, key + "."))
@@ -286,6 +299,7 @@ def _number_list(key, what, v, n=None):
 
 
 def _parse_dim(key: str, spec, section: str, cfg: dict, base: dict) -> Dim:
+    path, index, nominal = _resolve_key(key, cfg, base)  # an unknown or static key is the first error
     if isinstance(spec, list):
         spec = {"values": spec}
     if not isinstance(spec, dict):
@@ -328,7 +342,6 @@ def _parse_dim(key: str, spec, section: str, cfg: dict, base: dict) -> Dim:
             raise ConfigError(f"sweep: '{key}': log_uniform needs low > 0, got {list(args)}")
     else:
         args = _number_list(key, dist, raw)
-    path, index, nominal = _resolve_key(key, cfg, base)
     dim = Dim(key=key, path=path, index=index, dist=dist, args=args, relative=relative, nominal=nominal)
     _check_range(dim, cfg)
     return dim

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from . import results
+from . import distributed, results
 from .config import ConfigError
 from .engine import ChunkRunner
 from .experiment import Experiment
@@ -298,6 +298,28 @@ def _prepare(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype) -
     return p, saved
 
 
+def _prepare_distributed(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype):
+    """`_prepare` of a multi-process run: process 0 checks the results folder (only it reads or
+    writes there) and hands its verdict and the saved study (--resume) to the others, which then
+    plan from the same inputs."""
+    lead = distributed.cluster().is_coordinator
+    p = saved = failure = None
+    if lead:
+        try:
+            p, saved = _prepare(cfg, out, resume, overwrite, chunk_size, dtype)
+        except (ConfigError, results.ResultsExistError) as exc:
+            failure = exc
+    msg = distributed.broadcast_json({"error": str(failure) if failure else None, "saved": saved} if lead else None)
+    if failure is not None:
+        raise failure
+    if msg["error"] is not None:
+        raise distributed.DistributedError(f"process 0 refused the study: {msg['error']}")
+    if lead:
+        return p, saved
+    saved = msg["saved"]
+    return plan(cfg, chunk_size, dtype, saved=saved["config"] if saved else None), saved
+
+
 def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
               dtype: str | None = None, args=None, devices=None, progress: bool = True,
               on_chunk: Callable[[int], None] | None = None, stream=sys.stderr) -> SweepResult:
@@ -306,28 +328,43 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
     Every finished chunk is in out/chunks before the next one is awaited; Ctrl-C stops cleanly,
     says how to resume and re-raises KeyboardInterrupt. `on_chunk(c)` is called after chunk c is
     written (tests use it to interrupt a study). `devices`: default jax.devices().
+
+    In a multi-process run (`smojax.distributed`) every process calls this; the chunks' samples are
+    sharded over all processes' devices, and only process 0 touches `out` (it decides which chunks
+    are missing, writes them and the tables); the others return a SweepResult without tables.
     """
     out = Path(out)
-    p, saved = _prepare(cfg, out, resume, overwrite, chunk_size, dtype)
-    if overwrite and out.exists():
+    cluster = distributed.cluster()
+    lead = cluster.is_coordinator
+    if cluster.num_processes > 1:
+        p, saved = _prepare_distributed(cfg, out, resume, overwrite, chunk_size, dtype)
+    else:
+        p, saved = _prepare(cfg, out, resume, overwrite, chunk_size, dtype)
+    if lead and overwrite and out.exists():
         shutil.rmtree(out)
     bounds = study_bounds(p)
-    if bounds["warning"]:
+    if lead and bounds["warning"]:
         print(f"warning: {bounds['warning']}", file=stream)
-    if saved is None:
+    if lead and saved is None:
         out.mkdir(parents=True, exist_ok=True)
         results.write_json(out / "study.json", {"config": p.cfg, "n_samples": p.n_samples,
                                                 "n_chunks": p.n_chunks, "n_steps": p.n_steps})
         results.write_config(out, _toml_cfg(p.cfg))
-    _chunk_dir(out).mkdir(parents=True, exist_ok=True)
-    done = done_chunks(out, p)
-    todo = [c for c in range(p.n_chunks) if c not in done]
-    prev = json.loads((out / "meta.json").read_text()) if (out / "meta.json").is_file() else {}
+    todo = prev = None
+    if lead:
+        _chunk_dir(out).mkdir(parents=True, exist_ok=True)
+        todo = [c for c in range(p.n_chunks) if c not in done_chunks(out, p)]
+        prev = json.loads((out / "meta.json").read_text()) if (out / "meta.json").is_file() else {}
+    todo = distributed.broadcast_chunks(todo, p.n_chunks)  # process 0's list on every process
+    done = set(range(p.n_chunks)) - set(todo)
+    prev = prev or {}
     sessions = list(prev.get("sessions", []))
     session = dict(chunks=0, samples=0, compile_seconds=0.0, run_seconds=0.0)
     sessions.append(session)
 
     def write_meta(complete: bool, n_diverged=None):
+        if not lead:
+            return None
         run_s = sum(s["run_seconds"] for s in sessions)
         n_run = sum(s["samples"] for s in sessions)
         m = results.meta(p.cfg, dtype=p.dtype, kind="sweep", scheme=p.cfg["solver"]["scheme"],
@@ -345,6 +382,8 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
                          n_diverged=n_diverged, complete=complete, sessions=sessions)
         if engine is not None:
             m["devices"] = [str(d) for d in engine.runner.devices]
+            m["processes"] = cluster.num_processes
+            m["device_info"] = distributed.devices_info(engine.runner.devices)  # all processes' devices
         results.write_json(out / "meta.json", m)
         return m
 
@@ -355,7 +394,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
             engine = Engine(p, devices)
             session["compile_seconds"] = engine.runner.compile()
             write_meta(False)
-            bar = tqdm(total=sum(len(p.chunk_samples(c)) for c in todo), unit="sample", disable=not progress,
+            bar = tqdm(total=sum(len(p.chunk_samples(c)) for c in todo), unit="sample", disable=not (progress and lead),
                        file=stream, desc=f"{p.cfg.get('name', 'sweep')} ({len(todo)} chunks)", smoothing=0.1,
                        dynamic_ncols=True)
             t0 = time.perf_counter()
@@ -366,7 +405,8 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
                 while queue and len(pending) < 2:
                     pending.append(engine.submit(queue.popleft()))
                 c, df = engine.finish(pending.popleft())
-                results.write_parquet(_chunk_dir(out) / CHUNK_NAME.format(c), df)
+                if lead:
+                    results.write_parquet(_chunk_dir(out) / CHUNK_NAME.format(c), df)
                 done.add(c)
                 session["chunks"] += 1
                 session["samples"] += len(df)
@@ -380,9 +420,12 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
         if bar is not None:
             bar.close()
         write_meta(False)
-        print(f"\ninterrupted: {len(done)} of {p.n_chunks} chunks are saved in {_chunk_dir(out)}; "
-              f"resume with:\n  {_resume_command(args, out)}", file=stream)
+        if lead:
+            print(f"\ninterrupted: {len(done)} of {p.n_chunks} chunks are saved in {_chunk_dir(out)}; "
+                  f"resume with:\n  {_resume_command(args, out)}", file=stream)
         raise
+    if not lead:  # process 0 assembles and writes the tables
+        return SweepResult(samples=None, summary=None, meta={}, out=out)
     samples = pd.concat([pd.read_parquet(_chunk_dir(out) / CHUNK_NAME.format(c)) for c in range(p.n_chunks)],
                         ignore_index=True).sort_values("sample", ignore_index=True)
     if not np.array_equal(samples["sample"].to_numpy(), np.arange(p.n_samples)):
@@ -398,3 +441,22 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
               + (f" ({meta['samples_per_second']:.0f} samples/s)" if meta["samples_per_second"] else ""),
               file=stream)
     return SweepResult(samples=samples, summary=summary, meta=meta, out=out)
+
+
+def use_cpu_devices(n: int | None = None) -> int | None:
+    """Expose n CPU devices (default: the usable cores) so that chunks are sharded over all cores.
+
+    Must run before JAX initialises its backends; afterwards it changes nothing (returns None).
+    Results do not depend on it (every draw is keyed by the sample index)."""
+    import os
+
+    import jax
+
+    n = n or len(os.sched_getaffinity(0))
+    if n < 1:
+        raise ConfigError(f"--cpu-devices {n}: must be ≥ 1")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend is already up (e.g. called twice in one process)
+        return None
+    return n
