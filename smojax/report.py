@@ -31,8 +31,13 @@ from . import plots, sweep_plots
 from .plots import save_png
 from .sweep_plots import METRICS, fmt, key_label
 
-DEFAULT_CHATTER_LIMIT = 1.0
-"""Chatter limit [1/s] of the best-setting table: the median TV of f̂_a − f_a per second may not exceed it."""
+def default_chatter_limit(summary: pd.DataFrame) -> float:
+    """The best-setting table's chatter limit [1/s] when none is given: the median over the rows of
+    summary of the median chatter_tv, i.e. the setting is chosen among the smoother half of the grid.
+    (An absolute limit depends on the fault and the noise; pass one to `make_report` when known.)"""
+    v = summary["chatter_tv_p50"].to_numpy(float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else float("inf")
 
 QUANTILES = {"p5": 0.05, "p50": 0.5, "p95": 0.95}
 SWEEP_FIGURES = ("heatmap_rms_error.png", "heatmap_chatter_tv.png", "diverged_fraction.png",
@@ -270,12 +275,15 @@ def scenario_keys(grid_keys) -> list[str]:
     return [k for k in grid_keys if not k.startswith(("observer.", "solver."))]
 
 
-def best_settings(summary: pd.DataFrame, grid_keys: list[str], chatter_limit: float = DEFAULT_CHATTER_LIMIT,
+def best_settings(summary: pd.DataFrame, grid_keys: list[str], chatter_limit: float | None = None,
                   groups: list[str] | None = None) -> pd.DataFrame:
     """Per scenario (each value of the non-design grid dimensions, e.g. each noise level; or of
     `groups`, columns of summary): the grid point with the lowest median rms_error among those whose
     median chatter_tv ≤ chatter_limit and with no diverged sample. When none qualifies, the
-    lowest-chatter point, with meets_limit False."""
+    lowest-chatter point, with meets_limit False. chatter_limit None: `default_chatter_limit`.
+    The limit used is the column chatter_limit."""
+    if chatter_limit is None:
+        chatter_limit = default_chatter_limit(summary)
     if groups is None:
         groups = scenario_keys(grid_keys)
     design = [k for k in grid_keys if k not in groups]
@@ -297,8 +305,8 @@ def best_settings(summary: pd.DataFrame, grid_keys: list[str], chatter_limit: fl
                 continue
             best = finite.loc[finite["chatter_tv_p50"].idxmin()]
             meets = False
-        rows.append({**best[cols].to_dict(), "meets_limit": meets})
-    out = pd.DataFrame(rows, columns=[*cols, "meets_limit"])
+        rows.append({**best[cols].to_dict(), "meets_limit": meets, "chatter_limit": chatter_limit})
+    out = pd.DataFrame(rows, columns=[*cols, "meets_limit", "chatter_limit"])
     for c in ("grid_point", "n_samples"):
         if c in out:
             out[c] = out[c].astype(int)
@@ -487,13 +495,14 @@ def _run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
         names = plots.run_figures(df, path, band=band, title=name, t0=config_value(cfg, "fault.t0"),
                                   window=window, dpi=dpi)
         n = plots.n_states(df)
-        caps = {f"state_x{i}.png": f"State x{_sub(i)} (solid) and its estimate x̂{_sub(i)} (dotted), as the "
-                                    f"paper's Figures 1–3." for i in range(1, n + 1)}
-        caps.update({f"state_error_x{i}.png": f"Estimation error x̂{_sub(i)} − x{_sub(i)}, as Figures 4–6."
-                     for i in range(1, n + 1)})
-        caps["fault.png"] = "Fault f_a (solid) and its reconstruction f̂_a (dotted), as Figures 7, 9, 11, 13."
-        caps["fault_error.png"] = ("Reconstruction error f̂_a − f_a, as Figures 8, 10, 12, 14; the metric "
-                                   "window W is shaded.")
+        paper = _paper_figures(cfg)
+        caps = {f"state_x{i}.png": f"State x{_sub(i)} (solid) and its estimate x̂{_sub(i)} (dotted)"
+                + paper.get(f"state_x{i}", "") + "." for i in range(1, n + 1)}
+        caps.update({f"state_error_x{i}.png": f"Estimation error x̂{_sub(i)} − x{_sub(i)}"
+                     + paper.get(f"state_error_x{i}", "") + "." for i in range(1, n + 1)})
+        caps["fault.png"] = "Fault f_a (solid) and its reconstruction f̂_a (dotted)" + paper.get("fault", "") + "."
+        caps["fault_error.png"] = ("Reconstruction error f̂_a − f_a" + paper.get("fault_error", "")
+                                   + "; the metric window W is shaded.")
         caps["sigma1.png"] = f"Sliding variable σ₁ (4.20) and its reach band |σ₁| ≤ {band:g} (symlog axis)."
         doc.h(3, "States and their estimates")
         for nm in names:
@@ -508,6 +517,23 @@ def _run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
             if nm in names:
                 doc.fig(nm, caps[nm])
     return doc, f"Run {name}"
+
+
+def _paper_figures(cfg: dict) -> dict:
+    """', as the paper's Figure k' for the run figures that reproduce one (by system and fault kind)."""
+    kind, fault = config_value(cfg, "system.kind"), config_value(cfg, "fault.kind")
+    as_ = lambda k: f", as the paper's Figure {k}"  # noqa: E731
+    if kind == "example_6_1":
+        pair = {"sin_u": (7, 8), "sin": (9, 10), "exp_sin": (11, 12)}.get(fault)
+        out = {}
+        if fault == "sin_u":
+            out = {**{f"state_x{i}": as_(i) for i in (1, 2, 3)}, **{f"state_error_x{i}": as_(i + 3) for i in (1, 2, 3)}}
+        if pair:
+            out.update(fault=as_(pair[0]), fault_error=as_(pair[1]))
+        return out
+    if kind == "example_6_2":
+        return {"fault": as_(13), "fault_error": as_(14)}  # with measurement noise (Section 6.2)
+    return {}
 
 
 def _sub(i: int) -> str:
@@ -548,7 +574,7 @@ def _sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc
         grid_keys = [k for k in grid_keys if k in summary]
     scales = meta.get("grid_scale") or {}
     if chatter_limit is None:
-        chatter_limit = (config_value(cfg, "sweep.chatter_limit") or DEFAULT_CHATTER_LIMIT)
+        chatter_limit = config_value(cfg, "sweep.chatter_limit")
     name = meta.get("name") or cfg.get("name") or path.name
 
     doc.h(1, f"Sweep {name}")
@@ -589,7 +615,8 @@ def _sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc
         + (f", {meta['samples_per_second']:.4g} samples/s" if isinstance(meta.get("samples_per_second"),
                                                                           (int, float)) else "") + ".",
         f"**Conditions drawn**: m₁ = F₁C̄₁₁Ē₁ = {fmt(meta.get('m1'))}, γ₂ = {fmt(meta.get('gamma2'))}, "
-        f"explicit stability limit {fmt(meta.get('stability_limit')) if meta.get('stability_limit') is not None else 'none (semi-implicit)'}.",
+        "explicit stability limit " + (fmt(meta["stability_limit"]) if meta.get("stability_limit") is not None
+                                       else "none (semi-implicit)") + ".",
     ])
     _missing_section(doc, f, META_SWEEP)
 
@@ -599,7 +626,7 @@ def _sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc
     if summary is None or summary.empty:
         doc.p("No grid point has results yet: nothing to draw.")
         return doc, f"Sweep {name}"
-    _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, path)
+    chatter_limit = _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, path)
     _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_limit, path, dpi)
     return doc, f"Sweep {name}"
 
@@ -634,16 +661,25 @@ def _noise_levels(summary, samples, grid_keys):
 
 def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, path):
     levels, groups, how = _noise_levels(summary, samples, grid_keys)
+    given = chatter_limit is not None
+    if not given:
+        chatter_limit = default_chatter_limit(levels)
     best = best_settings(levels, grid_keys, chatter_limit, groups=groups)
     best.to_csv(path / "best_settings.csv", index=False)
     per = ("per " + ", ".join(f"`{g}`" for g in groups)) if groups else "over the whole grid"
     if how:
         per += f" ({how})"
     doc.table(best, f"Best setting {per}: lowest median rms_error among the grid points whose median "
-                    f"chatter_tv ≤ {chatter_limit:g} /s and with no diverged sample (meets_limit False: none "
+                    f"chatter_tv ≤ {chatter_limit:.3g} /s"
+                    + ("" if given else " (no limit was given: the median of the median chatter_tv over the "
+                                        "table's rows, so the choice is among the smoother half)")
+                    + f" and with no diverged sample (meets_limit False: none "
                     f"qualifies; the lowest-chatter point is shown). Also in best_settings.csv.")
     facts = []
     n = len(summary)
+    n_all = meta.get("n_grid_points")
+    if isinstance(n_all, int) and n < n_all:
+        facts.append(f"Only {n} of the {n_all} grid points have results so far (the others are grey in the maps).")
     div = summary["diverged_fraction"].fillna(0)
     facts.append(f"{int((div > 0).sum())} of {n} grid points have diverged samples"
                  + (f" (worst: {div.max():.0%})." if (div > 0).any() else "."))
@@ -678,10 +714,12 @@ def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, 
         if short.any():
             facts.append(f"{int(short.sum())} grid points have fewer than {meta['n_per_point']} samples so far.")
     doc.items(facts)
+    return chatter_limit
 
 
 def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_limit, path, dpi):
     cond = _conditions(meta, cfg)
+    grid = meta.get("grid") if isinstance(meta.get("grid"), dict) else None
     if not grid_keys:
         doc.p("The study has no grid dimension: no maps are drawn.")
     else:
@@ -693,7 +731,7 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
         for value, fname, what in (("rms_error_p50", "heatmap_rms_error.png", "median rms_error"),
                                    ("chatter_tv_p50", "heatmap_chatter_tv.png", "median chatter_tv")):
             fig, notes = sweep_plots.heatmap_figure(summary, x, y, value, facet=facet, scales=scales,
-                                                    conditions=cond)
+                                                    conditions=cond, grid=grid)
             fig.suptitle(f"{what} over {key_label(x)}" + (f" × {key_label(y)}" if y else ""), fontsize=9)
             save_png(fig, path / fname, dpi=dpi)
             doc.fig(fname, f"{what.capitalize()} over the two leading grid dimensions `{x}`"
@@ -703,7 +741,7 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
         from matplotlib.colors import Normalize
 
         fig, notes = sweep_plots.heatmap_figure(summary, x, y, "diverged_fraction", facet=facet, scales=scales,
-                                                conditions=cond, norm=Normalize(0, 1), cmap="Reds")
+                                                conditions=cond, norm=Normalize(0, 1), cmap="Reds", grid=grid)
         fig.suptitle("fraction of samples diverged", fontsize=9)
         save_png(fig, path / "diverged_fraction.png", dpi=dpi)
         doc.fig("diverged_fraction.png", "Fraction of the samples of each grid point that diverged (a "
@@ -731,7 +769,7 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
     doc.fig("tradeoff.png", "Precision against chattering: each grid point is one marker (median chatter_tv, "
             "median rms_error)" + (" per noise level" if how else "") + "; the line is the Pareto front (no grid "
             "point is better in both)" + (f", one per `{group}`" if group else "") + (f" ({how})" if how else "")
-            + f"; dashed: the chatter limit {chatter_limit:g} /s of the best-setting table"
+            + f"; dashed: the chatter limit {chatter_limit:.3g} /s of the best-setting table"
             + (f"; other scenario dimensions {groups[1:]} are pooled" if len(groups) > 1 else "") + ".")
     if samples is not None and "rms_error" in samples and np.isfinite(samples["rms_error"]).any():
         fig = _histogram(samples)
@@ -784,8 +822,9 @@ def make_report(out_dir, *, chatter_limit: float | None = None, dpi: int = plots
 
     out_dir: a folder written by `smojax run` or `smojax sweep` (complete or not).
     chatter_limit: the best-setting table's limit on median chatter_tv [1/s] (default: the config's
-    `sweep.chatter_limit`, else DEFAULT_CHATTER_LIMIT). Raises FileNotFoundError (no such folder, or a
-    folder with none of the results files) or ValueError (a file, not a folder).
+    `sweep.chatter_limit`, else `default_chatter_limit`, the median over the grid).
+    Raises FileNotFoundError (no such folder, or a folder with none of the results files) or
+    ValueError (a file, not a folder).
     """
     f = read_folder(out_dir)
     doc, title = _run_report(f, dpi) if f.kind == "run" else _sweep_report(f, dpi, chatter_limit)

@@ -106,11 +106,19 @@ def _scale(key, scales, values):
     return "log" if is_log(key, scales, values) else "linear"
 
 
+def _with_grid(index: pd.Index, values) -> list:
+    """The values of `index`, plus those of `values` (the full grid) that it lacks, sorted."""
+    have = index.to_numpy(float)
+    extra = [v for v in (values or []) if not np.isclose(have, float(v), rtol=1e-9, atol=0).any()]
+    return sorted([*have.tolist(), *map(float, extra)])
+
+
 def heatmap(summary: pd.DataFrame, x: str, y: str | None, value: str, *, ax=None, scales=None,
-            norm=None, cmap="viridis", annotate: bool = True, colorbar: bool = True):
+            norm=None, cmap="viridis", annotate: bool = True, colorbar: bool = True, grid=None):
     """Colour map of `value` (a summary column) over the grid dimensions x (columns) and y (rows).
 
     Rows of `summary` that share (x, y) are reduced by their median. y None: a one-row strip.
+    grid: {key: values} of the whole study, so that grid points without results still get a cell.
     Grey cells have no finite value (every sample diverged, or not simulated yet).
     """
     fig, ax = _ax(ax, figsize=(4.6, 3.4))
@@ -118,6 +126,10 @@ def heatmap(summary: pd.DataFrame, x: str, y: str | None, value: str, *, ax=None
     yk = "_y" if y is None else y
     piv = df.pivot_table(index=yk, columns=x, values=value, aggfunc="median", dropna=False)
     piv = piv.sort_index().sort_index(axis=1)
+    if grid:
+        piv = piv.reindex(columns=_with_grid(piv.columns, grid.get(x)))
+        if y is not None:
+            piv = piv.reindex(index=_with_grid(piv.index, grid.get(y)))
     xs, ys = piv.columns.to_numpy(float), piv.index.to_numpy(float)
     xsc, ysc = _scale(x, scales, xs), ("linear" if y is None else _scale(y, scales, ys))
     Z = np.ma.masked_invalid(piv.to_numpy(float))
@@ -159,6 +171,9 @@ def _cell_ticks(axis, values, max_labels=8):
     axis.set_major_locator(FixedLocator(shown))
     axis.set_ticklabels([fmt(v) for v in shown])
     axis.set_minor_locator(NullLocator())
+    if axis.axis_name == "x" and len(shown) > 4:
+        for lab in axis.get_ticklabels():
+            lab.set(rotation=35, ha="right", rotation_mode="anchor")
 
 
 def _norm(Z):
@@ -260,7 +275,7 @@ def facet_values(summary, facet):
 
 
 def heatmap_figure(summary, x, y, value, *, facet=None, scales=None, conditions=None, norm=None,
-                   cmap="viridis", max_facets=4):
+                   cmap="viridis", max_facets=4, grid=None):
     """One heatmap of `value` per value of the grid dimension `facet` (all with one colour scale),
     conditions drawn on each. Returns (figure, caption notes)."""
     notes = []
@@ -269,13 +284,14 @@ def heatmap_figure(summary, x, y, value, *, facet=None, scales=None, conditions=
         notes.append(f"{key_label(facet)} has {len(fv)} values; only the first, middle and last are shown.")
         fv = [fv[0], fv[len(fv) // 2], fv[-1]]
     n = len(fv)
-    fig, axes = plt.subplots(1, n, figsize=(3.0 * n + 1.2, 3.2), layout="constrained", squeeze=False)
+    width = 3.0 * n + 1.2 if n > 1 else 5.4
+    fig, axes = plt.subplots(1, n, figsize=(width, 3.4 if n == 1 else 3.2), layout="constrained", squeeze=False)
     handles = []
     if norm is None:
         norm = _norm(summary[value].to_numpy(float))
     for ax, v in zip(axes[0], fv):
         part = summary if v is None else summary[summary[facet] == v]
-        heatmap(part, x, y, value, ax=ax, scales=scales, norm=norm, cmap=cmap, colorbar=False)
+        heatmap(part, x, y, value, ax=ax, scales=scales, norm=norm, cmap=cmap, colorbar=False, grid=grid)
         if v is not None:
             ax.set_title(f"{key_label(facet)} = {fmt(v)}")
         if conditions is not None:
@@ -352,7 +368,7 @@ def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None
         ax.scatter(front[x], front[y], s=42, facecolors="none", edgecolors="black", lw=0.8,
                    label="Pareto front (ringed)" if j == 0 else None)
     if chatter_limit is not None:
-        ax.axvline(chatter_limit, color="0.4", ls="--", lw=0.8, label=f"chatter limit {chatter_limit:g}/s")
+        ax.axvline(chatter_limit, color="0.4", ls="--", lw=0.8, label=f"chatter limit {chatter_limit:.3g}/s")
     for ax_name, col in (("x", x), ("y", y)):
         v = summary[col].to_numpy(float)
         v = v[np.isfinite(v)]

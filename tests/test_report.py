@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from smojax.report import (DEFAULT_CHATTER_LIMIT, SWEEP_FIGURES, best_settings, binned_summary, make_report,
+from smojax.report import (SWEEP_FIGURES, default_chatter_limit, best_settings, binned_summary, make_report,
                            read_folder, summarise)
 from smojax.sweep_plots import pareto_mask
 
@@ -156,9 +156,13 @@ def test_sweep_report(tmp_path):
     summary = pd.read_csv(out / "summary.csv")
     best = pd.read_csv(out / "best_settings.csv")
     assert list(best["noise.amplitude"]) == [0.0, 0.01]
+    limit = default_chatter_limit(summary)
+    np.testing.assert_allclose(best["chatter_limit"], limit)
+    np.testing.assert_allclose(limit, summary["chatter_tv_p50"].median())
+    assert best["meets_limit"].all()
     for _, row in best.iterrows():
         cand = summary[(summary["noise.amplitude"] == row["noise.amplitude"])
-                       & (summary["chatter_tv_p50"] <= DEFAULT_CHATTER_LIMIT) & (summary["diverged_fraction"] == 0)]
+                       & (summary["chatter_tv_p50"] <= limit) & (summary["diverged_fraction"] == 0)]
         if row["meets_limit"]:
             expect = cand.loc[cand["rms_error_p50"].idxmin()]
             assert int(row["grid_point"]) == int(expect["grid_point"])
