@@ -85,14 +85,24 @@ def plot_state_error(df, i, ax=None, names=None):
 
 
 def plot_fault(df, ax=None, t0=None):
-    """Fault f_a (solid) and its reconstruction f̂_a from w_σ₁ (5.1) (dotted), as Figures 7, 9, 11, 13."""
+    """Fault f_a (solid) and its reconstruction f̂_a from w_σ₁ (5.1) (dotted), as Figures 7, 9, 11, 13.
+
+    When the initial transient of f̂_a exceeds 3× the fault's amplitude, the y axis shows the fault's
+    range (the title says so)."""
     fig, ax = _ax(ax)
     ax.plot(df["t"], df["fault"], **TRUE, label="fault $f_a$")
     ax.plot(df["t"], df["fault_hat"], **ESTIMATE, label="reconstruction $\\hat f_a$")
     if t0 is not None and t0 > 0:
         ax.axvline(t0, color="0.5", lw=0.6, ls="--", label=f"fault onset t = {t0:g} s")
-    ax.set(xlabel="time t [s]", ylabel="$f_a$, $\\hat f_a$",
-           title="fault $f_a$ (solid) and its reconstruction $\\hat f_a$ (5.1) (dotted)")
+    title = "fault $f_a$ (solid) and its reconstruction $\\hat f_a$ (5.1) (dotted)"
+    fa, fh = df["fault"].to_numpy(float), df["fault_hat"].to_numpy(float)
+    amp = np.nanmax(np.abs(fa)) if np.isfinite(fa).any() else 0.0
+    if amp > 0 and np.isfinite(fh).any() and np.nanmax(np.abs(fh)) > 3 * amp:
+        lo, hi = np.nanmin(fa), np.nanmax(fa)
+        pad = 0.6 * (hi - lo) + 0.1 * amp
+        ax.set_ylim(lo - pad, hi + pad)
+        title += ", transient clipped"
+    ax.set(xlabel="time t [s]", ylabel="$f_a$, $\\hat f_a$", title=title)
     ax.legend(loc="best")
     return fig
 

@@ -125,7 +125,7 @@ def _check_html(path: Path, figures: list[str]):
     p = _Images()
     p.feed(text)
     p.close()
-    assert "html" in p.tags and "table" in p.tags or "p" in p.tags
+    assert {"html", "head", "body", "h1", "h2", "p", "figure"} <= set(p.tags)
     assert len(p.srcs) == len(figures)
     assert all(s.startswith("data:image/png;base64,") for s in p.srcs)
     assert not re.search(r'src="(?!data:)', text), "html must not link files"
