@@ -38,15 +38,38 @@ def cmd_run(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import run_sweep
+    from . import distributed
+    from .sweep import run_sweep, use_cpu_devices
 
-    cfg = _load(args)
-    _admissible(cfg, args.force)
-    out = _out(args, cfg)
-    run_sweep(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
-              dtype=args.dtype, args=args)
-    _report(out)
-    print(f"results in {out}")
+    if args.processes is not None and not args.distributed:  # the local launcher: N workers below
+        return distributed.launch_cli(args, args.sweep_parser, "sweep", _out(args, _load(args)))
+    use_cpu_devices(args.cpu_devices)  # before JAX starts its backend: one CPU device per core
+    if args.distributed:  # one process of a jax.distributed run; only process 0 writes
+        try:
+            distributed.initialize(args.coordinator, args.num_processes, args.process_id,
+                                   init_timeout=args.init_timeout, heartbeat_timeout=args.heartbeat_timeout)
+        except distributed.DistributedError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return distributed.EXIT_LOST
+    lead = distributed.cluster().is_coordinator
+    hint = ""
+    try:
+        cfg = _load(args)
+        out = _out(args, cfg)
+        hint = f"Chunks finished so far are kept in {out}/chunks for --resume"
+        _admissible(cfg, args.force)
+        run_sweep(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
+                  dtype=args.dtype, args=args)
+        if lead:
+            _report(out)
+            print(f"results in {out}")
+    except BaseException as exc:
+        if not args.distributed:
+            raise
+        # Exit at once: JAX's shutdown barrier would wait for a dead peer, then abort.
+        distributed.abort(exc, hint=hint, user_errors=(ConfigError, AssumptionError, ResultsExistError,
+                                                       ValueError, FileNotFoundError))
+    distributed.shutdown()
     return 0
 
 
@@ -103,12 +126,30 @@ def parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--resume", action="store_true", help="finish an interrupted study in --out")
     s.add_argument("--chunk-size", type=int, default=None, help="samples per chunk (memory bound)")
-    s.add_argument("--dtype", choices=("float64", "float32"), default=None)
-    s.set_defaults(func=cmd_sweep)
+    s.add_argument("--dtype", choices=("float64", "float32"), default=None,
+                   help="float64 (default) or float32 (sweep.dtype)")
+    s.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="split the CPU into N JAX devices that share the chunks (default: one per core; "
+                        "no effect on a GPU)")
+    g = s.add_argument_group("several processes (jax.distributed)")
+    g.add_argument("--processes", type=int, default=None, metavar="N",
+                   help="run the study as N local worker processes (127.0.0.1, a free port)")
+    g.add_argument("--distributed", action="store_true",
+                   help="be one process of a multi-process run (jax.distributed.initialize); the "
+                        "other flags, or JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID, "
+                        "or Slurm / Open MPI, say which")
+    g.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0")
+    g.add_argument("--num-processes", type=int, default=None, metavar="N")
+    g.add_argument("--process-id", type=int, default=None, metavar="I")
+    g.add_argument("--init-timeout", type=float, default=120.0, metavar="S",
+                   help="seconds to wait for all processes to join (default 120)")
+    g.add_argument("--heartbeat-timeout", type=float, default=30.0, metavar="S",
+                   help="seconds after which a silent process counts as dead (default 30)")
+    s.set_defaults(func=cmd_sweep, sweep_parser=s)
 
     d = sub.add_parser("design", help="transformation, gains and the paper's conditions, as a report")
     common(d, out=False)
-    d.add_argument("--out", help="where to write design.json (default: beside the config)")
+    d.add_argument("--out", help="where to write the JSON report (default: <config>.design.json beside the config)")
     d.set_defaults(func=cmd_design)
 
     rp = sub.add_parser("report", help="(re)draw the report of a results folder")

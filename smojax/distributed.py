@@ -11,6 +11,7 @@ and writes the results folder. The other processes write nothing.
     gather(tree)             the whole tree as NumPy on every process (process 0 writes it)
     broadcast(x)             process 0's value on every process; broadcast_chunks, broadcast_json
     launch(cmd, n)           n local workers on 127.0.0.1 with a free port, supervised
+    launch_cli(args, ...)    `smojax sweep ... --processes N` on top of launch
     abort(exc, hint)         clear error and a hard exit, without JAX's shutdown barrier
 
 Failure behaviour. A collective whose peer died fails at once ("Connection closed by peer"); a peer
@@ -189,7 +190,8 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0][:400]
 
 
-def abort(exc: BaseException, hint: str = "", code: int | None = None, stream=None) -> None:
+def abort(exc: BaseException, hint: str = "", code: int | None = None, stream=None,
+          user_errors: tuple = ()) -> None:
     """Print a clear error for this process and exit at once.
 
     A normal interpreter exit would enter JAX's shutdown barrier, which waits for the dead peer until
@@ -202,8 +204,12 @@ def abort(exc: BaseException, hint: str = "", code: int | None = None, stream=No
         msg, code = "interrupted", 130 if code is None else code
     else:
         msg = _first_line(exc)
-        if "Connection closed by peer" in msg or "Connection reset" in msg or "heartbeat" in msg:
+        lost = any(s in msg for s in ("Connection closed by peer", "Connection reset", "heartbeat", "Gloo"))
+        if lost:
             msg = f"lost a peer process of the distributed run ({msg})"
+        elif isinstance(exc, user_errors):
+            hint = ""  # a bad config or folder: nothing to resume
+            code = 2 if code is None else code
         code = EXIT_LOST if code is None else code
     print(f"error: [{who}] {msg}" + (f". {hint}" if hint else ""), file=stream, flush=True)
     sys.stdout.flush()
@@ -275,7 +281,7 @@ def gather(tree):
     import jax
     from jax.experimental import multihost_utils
 
-    if jax.process_count() == 1:
+    if cluster().num_processes == 1:
         return jax.tree_util.tree_map(np.asarray, tree)
     return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
 
@@ -285,7 +291,7 @@ def broadcast(x):
     import jax
     from jax.experimental import multihost_utils
 
-    if jax.process_count() == 1:
+    if cluster().num_processes == 1:
         return x
     return jax.tree_util.tree_map(np.asarray, multihost_utils.broadcast_one_to_all(x))
 
@@ -322,12 +328,12 @@ def broadcast_json(obj=None):
     return json.loads(bytes(buf[:n]).decode())
 
 
-def devices_info() -> list[dict]:
+def devices_info(devices=None) -> list[dict]:
     """All processes' devices (jax.devices() is global in a multi-process run), for meta.json."""
     import jax
 
     return [dict(id=d.id, process=d.process_index, platform=d.platform, kind=d.device_kind)
-            for d in jax.devices()]
+            for d in (jax.devices() if devices is None else devices)]
 
 
 # ---------------------------------------------------------------- the local launcher
@@ -366,6 +372,8 @@ def _pump(fd: int, prefix: str, out, lock: threading.Lock) -> None:
                 break
             i = min(cut)
             piece, end, buf = buf[:i], buf[i:i + 1], buf[i + 1:]
+            if not piece and end == b"\r":
+                continue  # tqdm's leading \r: the next piece gets the prefix
             with lock:
                 out.write(prefix + piece.decode(errors="replace") + end.decode())
                 out.flush()
@@ -484,6 +492,30 @@ def _stop(procs: Sequence[subprocess.Popen], grace: float, first=signal.SIGTERM)
 def _join(threads: Sequence[threading.Thread], timeout: float = 5.0) -> None:
     for t in threads:
         t.join(timeout)
+
+
+LAUNCHER_DESTS = ("processes", "distributed", "coordinator", "num_processes", "process_id", "func")
+
+
+def launch_cli(args, sub_parser, command: str, out_dir, cores: int | None = None) -> int:
+    """`smojax sweep ... --processes N`: the same command as N local workers of one distributed run.
+
+    Each worker gets the user's flags (`worker_argv`) and, unless --cpu-devices was given, an even
+    share of this machine's cores as CPU devices (so N processes do not oversubscribe them).
+    """
+    import shlex
+
+    n = args.processes
+    if n < 1:
+        raise ValueError(f"--processes must be at least 1, got {n}")
+    argv = worker_argv(sub_parser, args, drop=LAUNCHER_DESTS)
+    if getattr(args, "cpu_devices", None) is None and "--cpu-devices" in sub_parser._option_string_actions:
+        cores = cores or len(os.sched_getaffinity(0))
+        argv += ["--cpu-devices", str(max(1, cores // n))]
+    again = [a for a in argv if a != "--resume"] + ["--processes", str(n), "--resume"]
+    hint = (f"Chunks finished so far are kept in {out_dir}/chunks; finish the study with:\n  "
+            + " ".join(["smojax", command, *(shlex.quote(a) for a in again)]))
+    return launch([sys.executable, "-m", "smojax.cli", command, *argv], n, fail_hint=hint)
 
 
 def worker_argv(sub_parser, args, drop: Sequence[str] = ()) -> list[str]:
