@@ -8,6 +8,16 @@ and writes
   opens in a browser with no server;
 - `best_settings.csv` (sweeps): the best-setting table (see `best_settings`).
 
+Figures of a run (plots.run_figures): state_x{i}.png (each state with its estimate, Figures 1–3),
+state_error_x{i}.png (Figures 4–6), fault.png (f_a and f̂_a, Figures 7/9/11/13), fault_error.png
+(Figures 8/10/12/14, metric window shaded), sigma1.png (σ₁ with its band).
+Figures of a sweep (sweep_plots): heatmap_rms_error.png and heatmap_chatter_tv.png (median over the
+two leading grid dimensions, one panel per value of a third, with ρ₁ = γ₂ and the stability curve
+dt·ρ₁m₁/δ₃ = limit), diverged_fraction.png, error_vs_delta3.png (per noise level, p5–p95 bands),
+tradeoff.png (precision against chattering, Pareto fronts), rms_error_histogram.png; and the
+best-setting table per noise level (`best_settings`). When the noise amplitude is drawn per sample
+rather than gridded, the noise levels are terciles of the draws (`binned_summary`).
+
 Run folders (meta.json kind = "run") hold config.toml, meta.json, metrics.json, trace.parquet.
 Sweep folders (kind = "sweep") hold config.toml, meta.json, samples.parquet and summary.csv; an
 interrupted study may hold only chunks/*.parquet: the summary is then computed from the chunks

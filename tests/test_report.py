@@ -152,6 +152,8 @@ def test_sweep_report(tmp_path):
                    "Example 6.1"):
         assert needle in md, needle
     assert "What is missing" not in md
+    # the paper's condition and the explicit scheme's limit are drawn and said
+    assert "ρ₁ = γ₂ = 2" in md and "rk4 stability limit dt·ρ₁m₁/δ₃ = 2.785" in md
     # the best-setting table matches summary.csv
     summary = pd.read_csv(out / "summary.csv")
     best = pd.read_csv(out / "best_settings.csv")
