@@ -27,6 +27,7 @@ from matplotlib.colors import LogNorm, Normalize  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from .plots import _ax  # noqa: E402
+from .simulate import STABILITY_LIMIT  # noqa: E402
 
 METRICS = ("rms_error", "max_error", "chatter_tv", "reach_time", "state_rms_error")
 METRIC_LABELS = {
@@ -45,8 +46,8 @@ _SYMBOLS = {
     "fault.amplitude": "fault amplitude", "fault.frequency": "fault frequency [rad/s]",
     "fault.t0": "fault onset $t_0$ [s]",
 }
-# Schemes with a real-axis stability limit |λ|dt < limit (mirrors smojax.simulate.STABILITY_LIMIT).
-REFERENCE_LIMIT = ("rk4", 2.785)
+# Drawn, dotted and for reference only, when the study's scheme has no limit (semi-implicit).
+REFERENCE_LIMIT = ("rk4", STABILITY_LIMIT["rk4"])
 
 
 def key_label(key: str) -> str:
