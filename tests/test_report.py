@@ -232,7 +232,16 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
     _check_html(out / "report.html", figs)
 
 
-def test_sweep_without_meta_or_summary(tmp_path):
+def test_sweep_without_meta_or_summary(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    import smojax.report
+
+    def no_render(fig, path, **kw):  # the drawing itself is tested above; here only what is said
+        plt.close(fig)
+        Path(path).write_bytes(PNG_SIGNATURE)
+
+    monkeypatch.setattr(smojax.report, "save_png", no_render)
     out = tmp_path / "bare"
     out.mkdir()
     _samples().to_parquet(out / "samples.parquet", index=False)
