@@ -313,7 +313,7 @@ def _prepare_distributed(cfg, out: Path, resume: bool, overwrite: bool, chunk_si
     if failure is not None:
         raise failure
     if msg["error"] is not None:
-        raise distributed.DistributedError(f"process 0 refused the study: {msg['error']}")
+        raise ConfigError(f"process 0 refused the study: {msg['error']}")
     if lead:
         return p, saved
     saved = msg["saved"]
@@ -411,8 +411,8 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
                 session["chunks"] += 1
                 session["samples"] += len(df)
                 session["run_seconds"] = time.perf_counter() - t0
-                bar.update(len(df))
                 bar.set_postfix_str(f"chunk {len(done)}/{p.n_chunks}", refresh=False)
+                bar.update(len(df))
                 if on_chunk is not None:
                     on_chunk(c)
             bar.close()
