@@ -394,9 +394,35 @@ def _describe(code: int) -> str:
     return f"exited with status {code}"
 
 
+def local_gpu_count() -> int:
+    """NVIDIA GPUs this process may use (CUDA_VISIBLE_DEVICES, else `nvidia-smi -L`), without starting JAX."""
+    vis = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if vis is not None:
+        return len([v for v in vis.split(",") if v.strip() not in ("", "-1")])
+    import shutil
+
+    if not shutil.which("nvidia-smi"):
+        return 0
+    try:
+        r = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired):
+        return 0
+    return sum(line.startswith("GPU ") for line in r.stdout.splitlines()) if r.returncode == 0 else 0
+
+
+def split_devices(n_devices: int, n_processes: int) -> list[list[int]] | None:
+    """Local device ids of each of n_processes workers on one host: contiguous, equal shares
+    (the remainder unused); None when there are fewer devices than processes (nothing to split)."""
+    if n_devices < n_processes or n_processes < 1:
+        return None
+    k = n_devices // n_processes
+    return [list(range(i * k, (i + 1) * k)) for i in range(n_processes)]
+
+
 def launch(base_cmd: Sequence[str], n: int, *, host: str = "127.0.0.1", port: int | None = None,
            grace: float = 10.0, finish_timeout: float = DEFAULT_SHUTDOWN_TIMEOUT + 30,
-           fail_hint: str = "", env: dict | None = None, out=None, poll: float = 0.05) -> int:
+           fail_hint: str = "", env: dict | None = None, out=None, poll: float = 0.05,
+           local_device_ids: Sequence[Sequence[int]] | None = None) -> int:
     """Run `base_cmd` as n local worker processes of one jax.distributed run; return its exit status.
 
     Worker i runs `base_cmd --distributed --coordinator host:port --num-processes n --process-id i`
@@ -404,7 +430,8 @@ def launch(base_cmd: Sequence[str], n: int, *, host: str = "127.0.0.1", port: in
     The launcher watches them: as soon as one fails, the others get SIGTERM, then SIGKILL after
     `grace` seconds, and the failing worker's status is returned (128 + signal for a signal) with a
     clear message; once one has finished cleanly, the rest must follow within `finish_timeout`.
-    Ctrl-C stops all of them and returns 130.
+    Ctrl-C stops all of them and returns 130. `local_device_ids[i]`: the accelerator ids worker i
+    may use (JAX_LOCAL_DEVICE_IDS, read by jax.distributed.initialize), e.g. one GPU per worker.
     """
     if n < 1:
         raise ValueError(f"--processes must be at least 1, got {n}")
@@ -421,7 +448,10 @@ def launch(base_cmd: Sequence[str], n: int, *, host: str = "127.0.0.1", port: in
         for i in range(n):
             cmd = [*base_cmd, "--distributed", "--coordinator", coord, "--num-processes", str(n),
                    "--process-id", str(i)]
-            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+            env_i = dict(env)
+            if local_device_ids is not None:
+                env_i["JAX_LOCAL_DEVICE_IDS"] = ",".join(map(str, local_device_ids[i]))
+            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env_i,
                                  preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
             procs.append(p)
             t = threading.Thread(target=_pump, args=(os.dup(p.stdout.fileno()), f"[{i}] ", out, lock),
@@ -501,7 +531,9 @@ def launch_cli(args, sub_parser, command: str, out_dir, cores: int | None = None
     """`smojax sweep ... --processes N`: the same command as N local workers of one distributed run.
 
     Each worker gets the user's flags (`worker_argv`) and, unless --cpu-devices was given, an even
-    share of this machine's cores as CPU devices (so N processes do not oversubscribe them).
+    share of this machine's cores as CPU devices (so N processes do not oversubscribe them); on a
+    host with at least N NVIDIA GPUs, an even share of the GPUs (otherwise every worker would claim
+    all of them).
     """
     import shlex
 
@@ -515,7 +547,8 @@ def launch_cli(args, sub_parser, command: str, out_dir, cores: int | None = None
     again = [a for a in argv if a != "--resume"] + ["--processes", str(n), "--resume"]
     hint = (f"Chunks finished so far are kept in {out_dir}/chunks; finish the study with:\n  "
             + " ".join(["smojax", command, *(shlex.quote(a) for a in again)]))
-    return launch([sys.executable, "-m", "smojax.cli", command, *argv], n, fail_hint=hint)
+    gpus = split_devices(local_gpu_count(), n) if "JAX_LOCAL_DEVICE_IDS" not in os.environ else None
+    return launch([sys.executable, "-m", "smojax.cli", command, *argv], n, fail_hint=hint, local_device_ids=gpus)
 
 
 def worker_argv(sub_parser, args, drop: Sequence[str] = ()) -> list[str]:

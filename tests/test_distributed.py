@@ -219,3 +219,11 @@ def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):
     for name, data in before.items():  # the surviving chunks were kept, not recomputed
         assert (out / "chunks" / name).read_bytes() == data
     pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), ref, check_exact=True)
+
+
+def test_gpus_are_split_between_local_workers():
+    """--processes N on a host with G ≥ N GPUs gives each worker its own G // N of them."""
+    assert distributed.split_devices(4, 2) == [[0, 1], [2, 3]]
+    assert distributed.split_devices(8, 3) == [[0, 1], [2, 3], [4, 5]]
+    assert distributed.split_devices(1, 2) is None  # fewer GPUs than workers (or a CPU host): no split
+    assert distributed.split_devices(0, 2) is None
