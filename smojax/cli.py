@@ -32,8 +32,7 @@ def cmd_run(args) -> int:
           f"chatter_tv = {m['chatter_tv']:.4g}/s, reach_time = {m['reach_time']:.4g} s, "
           f"diverged = {m['diverged']}  (compile {res.meta['compile_seconds']:.2f} s, "
           f"run {res.meta['run_seconds']:.2f} s)")
-    _report(out)
-    print(f"results in {out}")
+    print(f"results in {out}, report {out / 'report.html'}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""`smojax run`: one scenario with its decimated trace, metrics and figures."""
+"""`smojax run`: one scenario with its decimated trace, metrics and report."""
 from __future__ import annotations
 
 import sys
@@ -57,10 +57,11 @@ def simulate_run(exp: Experiment):
     return metrics, trace_frame(exp, tr), dict(compile_seconds=t1 - t0, run_seconds=t2 - t1, steps=n_steps)
 
 
-def run(cfg: dict, out: Path | None, overwrite: bool = False, figures: bool = True,
+def run(cfg: dict, out: Path | None, overwrite: bool = False, report: bool = True,
         stream=sys.stderr) -> RunResult:
     """Run one scenario and write its results folder (config.toml, meta.json, trace.parquet,
-    metrics.json, figures). Everything is checked before anything is written."""
+    metrics.json and, with `report`, the figures and report). Everything is checked before anything
+    is written; the folder appears complete or not at all."""
     exp = Experiment(cfg)
     exp.design  # builds system, decoupling and design: bad input fails here
     if out is not None:
@@ -77,10 +78,9 @@ def run(cfg: dict, out: Path | None, overwrite: bool = False, figures: bool = Tr
         results.write_json(staging / "meta.json", meta)
         results.write_json(staging / "metrics.json", metrics)
         results.write_parquet(staging / "trace.parquet", df)
-        if figures:
-            from .plots import run_figures
+        if report:
+            from .report import make_report
 
-            run_figures(df, staging, band=cfg["metrics"]["band_rel"] * cfg["observer"]["delta3"],
-                        title=cfg.get("name", ""))
+            make_report(staging)
         results.replace_dir(staging, out)
     return RunResult(metrics=metrics, trace=df, meta=meta, warning=warn, out=out)
