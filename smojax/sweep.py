@@ -289,6 +289,10 @@ def _prepare(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype) -
         saved = json.loads(state.read_text())
     elif not resume:
         results.check_target(out, overwrite=overwrite)
+        if overwrite and out.is_dir() and any(out.iterdir()) and not any(
+                (out / f).exists() for f in ("study.json", "meta.json", "config.toml")):
+            raise results.ResultsExistError(f"--overwrite: {out} does not look like a smojax results folder "
+                                            "(no study.json, meta.json or config.toml); not deleting it")
     p = plan(cfg, chunk_size, dtype, saved=saved["config"] if saved else None)
     if saved is not None and _canon(saved["config"]) != _canon(p.cfg):
         keys = _diff_keys(results._jsonable(saved["config"]), results._jsonable(p.cfg))
