@@ -298,21 +298,11 @@ def broadcast(x):
 
 def broadcast_chunks(todo: Sequence[int] | None, n_chunks: int) -> list[int]:
     """Process 0's list of chunk numbers (e.g. the missing ones on --resume), on every process.
-
-    Other processes pass anything (None); their value is ignored. A negative first entry from
-    process 0 (`todo = [-1]`) means "stop": every process gets [-1].
-    """
-    mask = np.zeros(n_chunks + 1, np.int32)
+    Other processes pass anything (None); their value is ignored."""
+    mask = np.zeros(n_chunks, np.int32)
     if todo is not None and cluster().is_coordinator:
-        todo = list(todo)
-        if todo and todo[0] < 0:
-            mask[-1] = 1
-        else:
-            mask[np.asarray(todo, int)] = 1
-    mask = np.asarray(broadcast(mask))
-    if mask[-1]:
-        return [-1]
-    return [int(i) for i in np.flatnonzero(mask[:-1])]
+        mask[np.asarray(list(todo), int)] = 1
+    return [int(i) for i in np.flatnonzero(np.asarray(broadcast(mask)))]
 
 
 def broadcast_json(obj=None):

@@ -4,11 +4,11 @@ The study is tiny (32 samples, 1 s at dt = 5e-5 with explicit Euler, which compi
 of 4), but each chunk takes a few tenths of a second, so that a worker can be killed while the
 study is under way.
 
-"Identical" means bit for bit. XLA compiles a vmap whose per-device batch is 1 differently from a
-larger one (the last bits of a metric can differ, ~1e-15 relative), so the chunk size is chosen to
-give every device at least 2 samples in both runs (1 device × 4, and 2 processes × 1 device × 2). The workers
-share a persistent compilation cache (in tmp) so that the second and later runs skip most of the
-compile; results never depend on it.
+"Identical, row for row" is checked as: the same samples in the same order, every drawn parameter
+and the diverged flag bit for bit, every metric to 1e-12 relative. The last bits of a metric are
+not reproducible on XLA:CPU even between two fresh one-process runs of the same study (measured
+here: state_rms_error differed in the last ulp in 6 of 32 rows), nor between a per-device batch of
+1 and a larger one; the chunk size gives every device at least 2 samples in both runs.
 """
 from __future__ import annotations
 
@@ -117,6 +117,16 @@ def _chunks(out: Path) -> list[Path]:
     return sorted((out / "chunks").glob("chunk_*.parquet"))
 
 
+METRICS = ("rms_error", "max_error", "chatter_tv", "reach_time", "state_rms_error")
+
+
+def assert_same_table(got: pd.DataFrame, want: pd.DataFrame) -> None:
+    assert list(got.columns) == list(want.columns)
+    exact = [c for c in want.columns if c not in METRICS]
+    pd.testing.assert_frame_equal(got[exact], want[exact], check_exact=True)
+    pd.testing.assert_frame_equal(got[list(METRICS)], want[list(METRICS)], check_exact=False, rtol=1e-12, atol=0)
+
+
 def _children(pid: int) -> list[tuple[int, str]]:
     """(pid, command line) of the direct children of `pid` (Linux /proc)."""
     kids = []
@@ -169,9 +179,10 @@ def test_two_processes_give_the_single_process_table(study, reference):
     assert r.returncode == 0, r.stdout[-4000:]
     assert "[launcher] 2 worker processes, coordinator 127.0.0.1:" in r.stdout
     two = pd.read_parquet(out / "samples.parquet")
-    pd.testing.assert_frame_equal(two, ref, check_exact=True)  # row for row, bit for bit
+    assert_same_table(two, ref)
     assert len(two) == 32 and len(_chunks(out)) == N_CHUNKS
-    pd.testing.assert_frame_equal(pd.read_csv(out / "summary.csv"), pd.read_csv(d / "single" / "summary.csv"))
+    pd.testing.assert_frame_equal(pd.read_csv(out / "summary.csv"), pd.read_csv(d / "single" / "summary.csv"),
+                                  rtol=1e-12)
     import json
 
     meta = json.loads((out / "meta.json").read_text())
@@ -218,7 +229,7 @@ def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):
     assert f"({N_CHUNKS - len(kept)} chunks)" in r.stdout  # only the missing chunks were computed
     for name, data in before.items():  # the surviving chunks were kept, not recomputed
         assert (out / "chunks" / name).read_bytes() == data
-    pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), ref, check_exact=True)
+    assert_same_table(pd.read_parquet(out / "samples.parquet"), ref)
 
 
 def test_gpus_are_split_between_local_workers():
@@ -227,3 +238,16 @@ def test_gpus_are_split_between_local_workers():
     assert distributed.split_devices(8, 3) == [[0, 1], [2, 3], [4, 5]]
     assert distributed.split_devices(1, 2) is None  # fewer GPUs than workers (or a CPU host): no split
     assert distributed.split_devices(0, 2) is None
+
+
+def test_a_refusal_of_process_0_stops_every_worker(study):
+    """Only process 0 looks at the results folder; its refusal reaches the others (broadcast)."""
+    d, cfg_path = study
+    out = d / "occupied"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    r = _run(_sweep_cmd(cfg_path, out), _env(d), timeout=120)
+    assert r.returncode == 2, r.stdout[-3000:]
+    assert "already exists and is not empty" in r.stdout
+    assert "[1] error: [process 1/2] process 0 refused the study" in r.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
