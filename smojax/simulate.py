@@ -12,8 +12,7 @@ params (every leaf an array; see `default_params`):
   noise                      : amplitude, sample_period (scalars); key: a jax PRNG key (uint32[2])
   physical                   : the plant's physical parameters (perturbed ⇒ model mismatch)
 
-Joint state X = [x, ẑ, ∫f_a dt]. The last entry lets the semi-implicit scheme compare its
-zero-order-held injection with the fault's average over the same step (see `_step_semi_implicit`).
+State: the plant's x and the observer's ẑ (transformed coordinates), integrated as one system.
 """
 from __future__ import annotations
 
@@ -75,85 +74,101 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
             idx = jnp.where(Ts > dt, jnp.floor(k * dt / Ts + 1e-9), k).astype(jnp.int32)
             return signals.noise(noise_kind, params["noise"], key, idx, p)
 
-        def rhs(t, X, ny, w=None):
-            x, zh = X[:n], X[n:2 * n]
+        def plant_rhs(t, x, ny):
+            """(2.1)–(2.2) with the measured y = Cx + noise; returns ẋ and what the observer sees."""
             y = C @ x + ny
             u = law(t, y)
             fa = signals.fault(fault_kind, params["fault"], t, u)
             d = signals.disturbance(params["disturbance"], t)
             dx = A @ x + f(x, u, t, coeffs) + E * fa + D @ d + B @ u
-            v = S @ y
+            return dx, (S @ y, u, fa, d)
+
+        def observer_stage(t, zh, v, u, w=None):
             s1, s2 = sigmas(des_j, dec_j, zh, v)
             if w is None:
-                w1 = injection.explicit(design.injection, s1, rho1, d3)
-                w2 = injection.explicit(design.injection, s2, rho2, d4)
-            else:
-                w1, w2 = w[0], w[1]
+                w = (injection.explicit(design.injection, s1, rho1, d3),
+                     injection.explicit(design.injection, s2, rho2, d4))
             fbar = T @ f(Tinv @ zh, u, t, coeffs_nom)
-            dz = observer_rhs(des_j, dec_j, fbar, zh, v, u, w1, w2)
-            return jnp.concatenate([dx, dz, fa[None]]), (u, fa, d, s1, s2)
+            return observer_rhs(des_j, dec_j, fbar, zh, v, u, w[0], w[1]), (s1, s2)
 
-        def rk4(t, X, ny, w=None):
-            k1, aux = rhs(t, X, ny, w)
-            k2, _ = rhs(t + dt / 2, X + dt / 2 * k1, ny, w)
-            k3, _ = rhs(t + dt / 2, X + dt / 2 * k2, ny, w)
-            k4, _ = rhs(t + dt, X + dt * k3, ny, w)
-            return X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), aux
+        # The plant never sees the observer, so one RK4 pass over the plant gives the stage values
+        # (v, u, f_a, d) at t, t + dt/2, t + dt/2, t + dt that the observer's RK4 stages use:
+        # the same arithmetic as RK4 on the joint system, with the observer integrated separately.
+        def plant_step(t, x, ny):
+            if scheme == "euler":
+                k1, st = plant_rhs(t, x, ny)
+                return x + dt * k1, (st,)
+            k1, st1 = plant_rhs(t, x, ny)
+            k2, st2 = plant_rhs(t + dt / 2, x + dt / 2 * k1, ny)
+            k3, st3 = plant_rhs(t + dt / 2, x + dt / 2 * k2, ny)
+            k4, st4 = plant_rhs(t + dt, x + dt * k3, ny)
+            return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), (st1, st2, st3, st4)
 
-        def step_explicit(k, X):
+        def observer_step(t, zh, stages, w=None):
+            (v1, u1, _, _) = stages[0]
+            k1, sig = observer_stage(t, zh, v1, u1, w)
+            if scheme == "euler":
+                return zh + dt * k1, sig
+            (v2, u2, _, _), (v3, u3, _, _), (v4, u4, _, _) = stages[1:]
+            k2, _ = observer_stage(t + dt / 2, zh + dt / 2 * k1, v2, u2, w)
+            k3, _ = observer_stage(t + dt / 2, zh + dt / 2 * k2, v3, u3, w)
+            k4, _ = observer_stage(t + dt, zh + dt * k3, v4, u4, w)
+            return zh + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), sig
+
+        def step_explicit(k, x, zh):
             t = k * dt
-            if scheme == "rk4":
-                X1, aux = rk4(t, X, noise_at(k))
-            else:
-                dX, aux = rhs(t, X, noise_at(k))
-                X1 = X + dt * dX
-            u, fa, d, s1, s2 = aux
-            return X1, dict(fault=fa, fault_hat=fault_hat(s1, rho1, d3), sigma1=s1, sigma2=s2, u=u[0], d=d[0])
+            x1, stages = plant_step(t, x, noise_at(k))
+            zh1, (s1, s2) = observer_step(t, zh, stages)
+            _, u, fa, d = stages[0]
+            return x1, zh1, dict(fault=fa, fault_hat=fault_hat(s1, rho1, d3), sigma1=s1, sigma2=s2,
+                                 u=u[0], d=d[0])
 
-        def step_semi_implicit(k, X):
+        def step_semi_implicit(k, x, zh):
             """RK4 with both injections held over the step and solved implicitly at its end.
 
-            X⁺(w) = X₀ + J w is exact up to O(dt³·w²) (w enters the observer affinely); σᵢ⁺ = rᵢ + mᵢwᵢ
-            with mᵢ the diagonal of ∂σ⁺/∂w is solved in closed form (injection.implicit). The O(dt²)
-            cross-coupling of w₁ into σ₂ and of w₂ into σ₁ stays explicit. The held w₁ is the
-            reconstruction over [t_k, t_k + dt], so it is compared with the fault's mean over that step.
+            ẑ⁺(w) = ẑ₀ + J w is exact up to O(dt³·w²) (w enters the observer affinely; J from one
+            forward-mode pass per injection); σᵢ⁺ = rᵢ + mᵢwᵢ with mᵢ the diagonal of ∂σ⁺/∂w is solved
+            in closed form (injection.implicit); the O(dt²) cross-coupling of w₁ into σ₂ and of w₂
+            into σ₁ stays explicit. The held w₁ is the reconstruction over [t_k, t_k + dt], so it is
+            compared with the fault's mean over that step (RK4's quadrature of its stage values).
             """
             t = k * dt
-            ny = noise_at(k)
+            x1, stages = plant_step(t, x, noise_at(k))
 
             def phi(w):
-                return rk4(t, X, ny, w)[0]
+                return observer_step(t, zh, stages, w)
 
-            w0 = jnp.zeros(2, dtype)
-            X0, J = jax.vmap(lambda e: jax.jvp(phi, (w0,), (e,)), out_axes=(None, 0))(jnp.eye(2, dtype=dtype))
-            v_end = S @ (C @ X0[:n] + noise_at(k + 1))
-            r1, r2 = sigmas(des_j, dec_j, X0[n:2 * n], v_end)
-            m1 = (des_j.F1 @ dec_j.C11 @ J[0, n:n + n1])[0]
-            m2 = (des_j.F2 @ dec_j.C22 @ J[1, n + n1:2 * n])[0]
+            zh0, J, (s1, s2) = jax.vmap(lambda e: jax.jvp(phi, (w0,), (e,), has_aux=True),
+                                        out_axes=(None, 0, None))(eye2)
+            r1, r2 = sigmas(des_j, dec_j, zh0, S @ (C @ x1 + noise_at(k + 1)))
+            m1 = (des_j.F1 @ dec_j.C11 @ J[0, :n1])[0]
+            m2 = (des_j.F2 @ dec_j.C22 @ J[1, n1:])[0]
             w1 = injection.implicit(design.injection, r1, m1, rho1, d3)
             w2 = injection.implicit(design.injection, r2, m2, rho2, d4)
-            X1 = X0 + w1 * J[0] + w2 * J[1]
-            _, (u, fa, d, s1, s2) = rhs(t, X, ny, (w1, w2))
-            fa_mean = (X1[-1] - X[-1]) / dt
-            return X1, dict(fault=fa_mean, fault_hat=w1, sigma1=s1, sigma2=s2, u=u[0], d=d[0])
+            fa = [st[2] for st in stages]
+            fa_mean = (fa[0] + 2 * fa[1] + 2 * fa[2] + fa[3]) / 6
+            _, u, _, d = stages[0]
+            return x1, zh0 + w1 * J[0] + w2 * J[1], dict(fault=fa_mean, fault_hat=w1, sigma1=s1,
+                                                       sigma2=s2, u=u[0], d=d[0])
 
+        w0, eye2 = jnp.zeros(2, dtype), jnp.eye(2, dtype=dtype)
         step = step_semi_implicit if scheme == "semi_implicit" else step_explicit
 
         def body(carry, k):
-            X, acc = carry
+            x, zh, acc = carry
             t = k * dt
             active = t < t_final - 0.5 * dt
-            X1, aux = step(k, X)
-            X1 = jnp.where(active, X1, X)
-            z_err = X[n:2 * n] - T @ X[:n]
-            ok = jnp.all(jnp.isfinite(X)) & (jnp.max(jnp.abs(X)) <= metrics.bound)
+            x1, zh1, aux = step(k, x, zh)
+            x1, zh1 = jnp.where(active, x1, x), jnp.where(active, zh1, zh)
+            z_err = zh - T @ x
+            ok = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(zh))
+                  & (jnp.maximum(jnp.max(jnp.abs(x)), jnp.max(jnp.abs(zh))) <= metrics.bound))
             acc = metric_acc.update(acc, t=t, dt=dt, error=aux["fault_hat"] - aux["fault"],
                                     sigma1=aux["sigma1"], state_err_sq=jnp.sum(z_err * z_err), ok=ok,
                                     active=active, band=band, t_eval=metrics.t_eval, t_end=t_end)
-            return (X1, acc), dict(aux, t=t, x=X[:n], zhat=X[n:2 * n])
+            return (x1, zh1, acc), dict(aux, t=t, x=x, zhat=zh)
 
-        X_init = jnp.concatenate([params["x0"], T @ params["xhat0"], jnp.zeros(1, dtype)]).astype(dtype)
-        carry = (X_init, metric_acc.init(dtype))
+        carry = (jnp.asarray(params["x0"], dtype), (T @ params["xhat0"]).astype(dtype), metric_acc.init(dtype))
         if record_every:
             n_rec = n_steps // record_every
 
@@ -168,7 +183,7 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
         else:
             carry, _ = lax.scan(lambda c, k: (body(c, k)[0], None), carry, jnp.arange(n_steps))
             trace = None
-        return metric_acc.finalise(carry[1], dt), trace
+        return metric_acc.finalise(carry[2], dt), trace
 
     return simulate
 
