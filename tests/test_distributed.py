@@ -1,14 +1,16 @@
 """Multi-process sweeps (issue 6): two CPU worker processes on 127.0.0.1 via `--processes 2`.
 
-The study is tiny (32 samples, 1 s at dt = 5e-5 with explicit Euler, which compiles fastest; 8 chunks
-of 4), but each chunk takes a few tenths of a second, so that a worker can be killed while the
+The study is tiny (64 samples, 1 s at dt = 5e-5 with explicit Euler, which compiles fastest; 8 chunks
+of 8), but each chunk takes a few tenths of a second, so that a worker can be killed while the
 study is under way.
 
-"Identical, row for row" is checked as: the same samples in the same order, every drawn parameter
-and the diverged flag bit for bit, every metric to 1e-12 relative. The last bits of a metric are
-not reproducible on XLA:CPU even between two fresh one-process runs of the same study (measured
-here: state_rms_error differed in the last ulp in 6 of 32 rows), nor between a per-device batch of
-1 and a larger one; the chunk size gives every device at least 2 samples in both runs.
+"Identical" means bit for bit, which holds for the same per-device batch: the reference is a
+one-process CLI run on 2 CPU devices (2 × 4 samples per chunk), the workers are 2 processes × 1
+device (also 2 × 4). With another per-device batch XLA vectorises the vmap differently and the
+last bits of a metric may differ (~1e-15 relative; measured here: 1 device × 8 against 2 × 4 gave
+one rms_error of 64 off by an ulp). The reference is made just before, from the same source tree
+as the workers. The workers share a persistent compilation cache (in tmp), so that later runs
+skip most of the compile; results do not depend on it.
 """
 from __future__ import annotations
 
@@ -24,8 +26,6 @@ import pytest
 
 from smojax import distributed
 from smojax.cli import parser
-from smojax.config import load
-from smojax.sweep import run_sweep
 
 STUDY = """
 name = "tiny_distributed"
@@ -64,8 +64,8 @@ t_final = 1.0
 t_eval = 0.5
 
 [sweep]
-n_per_point = 8
-chunk_size = 4
+n_per_point = 16
+chunk_size = 8
 
 [sweep.grid]
 "observer.delta3" = [0.01, 0.1]
@@ -90,10 +90,12 @@ def study(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference(study):
-    """The single-process run of the study (in this process, whatever its devices)."""
+    """The single-process run of the study (2 CPU devices, as many as the 2 workers have), by the CLI."""
     d, cfg_path = study
-    res = run_sweep(load(cfg_path, []), d / "single", progress=False)
-    return pd.read_parquet(d / "single" / "samples.parquet"), res
+    r = _run([sys.executable, "-m", "smojax.cli", "sweep", str(cfg_path), "--out", str(d / "single"),
+              "--cpu-devices", "2"], _env(d))
+    assert r.returncode == 0, r.stdout[-4000:]
+    return pd.read_parquet(d / "single" / "samples.parquet")
 
 
 def _env(d: Path) -> dict:
@@ -115,16 +117,6 @@ def _run(cmd, env, timeout=RUN_TIMEOUT):
 
 def _chunks(out: Path) -> list[Path]:
     return sorted((out / "chunks").glob("chunk_*.parquet"))
-
-
-METRICS = ("rms_error", "max_error", "chatter_tv", "reach_time", "state_rms_error")
-
-
-def assert_same_table(got: pd.DataFrame, want: pd.DataFrame) -> None:
-    assert list(got.columns) == list(want.columns)
-    exact = [c for c in want.columns if c not in METRICS]
-    pd.testing.assert_frame_equal(got[exact], want[exact], check_exact=True)
-    pd.testing.assert_frame_equal(got[list(METRICS)], want[list(METRICS)], check_exact=False, rtol=1e-12, atol=0)
 
 
 def _children(pid: int) -> list[tuple[int, str]]:
@@ -173,16 +165,16 @@ def test_unreachable_coordinator_fails_fast_and_writes_nothing(study):
 
 def test_two_processes_give_the_single_process_table(study, reference):
     d, cfg_path = study
-    ref, ref_res = reference
+    ref = reference
     out = d / "two"
     r = _run(_sweep_cmd(cfg_path, out), _env(d))
     assert r.returncode == 0, r.stdout[-4000:]
     assert "[launcher] 2 worker processes, coordinator 127.0.0.1:" in r.stdout
     two = pd.read_parquet(out / "samples.parquet")
-    assert_same_table(two, ref)
-    assert len(two) == 32 and len(_chunks(out)) == N_CHUNKS
+    pd.testing.assert_frame_equal(two, ref, check_exact=True)  # row for row, bit for bit
+    assert len(two) == 64 and len(_chunks(out)) == N_CHUNKS
     pd.testing.assert_frame_equal(pd.read_csv(out / "summary.csv"), pd.read_csv(d / "single" / "summary.csv"),
-                                  rtol=1e-12)
+                                  check_exact=True)
     import json
 
     meta = json.loads((out / "meta.json").read_text())
@@ -195,7 +187,7 @@ def test_two_processes_give_the_single_process_table(study, reference):
 
 def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):
     d, cfg_path = study
-    ref, _ = reference
+    ref = reference
     out = d / "killed"
     proc = subprocess.Popen(_sweep_cmd(cfg_path, out), env=_env(d), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
@@ -229,7 +221,7 @@ def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):
     assert f"({N_CHUNKS - len(kept)} chunks)" in r.stdout  # only the missing chunks were computed
     for name, data in before.items():  # the surviving chunks were kept, not recomputed
         assert (out / "chunks" / name).read_bytes() == data
-    assert_same_table(pd.read_parquet(out / "samples.parquet"), ref)
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), ref, check_exact=True)
 
 
 def test_gpus_are_split_between_local_workers():
