@@ -4,6 +4,7 @@
     n_per_point = 64            # random draws per grid point (default 1)
     chunk_size  = 512           # samples per compiled batch (optional; --chunk-size wins)
     dtype       = "float64"     # or "float32" (optional; --dtype wins)
+    chatter_limit = 50.0        # [1/s] best-setting table of the report (default: the grid median)
 
     [sweep.grid]                # the cartesian product; the first dimension varies slowest
     "observer.delta3" = { logspace = [1e-3, 0.3, 8] }   # 8 values from 1e-3 to 0.3, log-spaced
@@ -48,7 +49,7 @@ from .experiment import PARAM_PATHS, sample_key
 
 GRID_KINDS = ("values", "linspace", "logspace")
 RANDOM_KINDS = ("uniform", "log_uniform", "normal", "choice")
-SWEEP_KEYS = ("n_per_point", "chunk_size", "dtype", "grid", "random")
+SWEEP_KEYS = ("n_per_point", "chunk_size", "dtype", "chatter_limit", "grid", "random")  # chatter_limit: read by the report
 DRAW_TAG = 0xFFFFFFFF  # fold_in tag of the draws; the noise uses fold_in(key, step) with step < 2³²−1
 _ELEMENT = re.compile(r"^(?P<base>[A-Za-z0-9_.]+)\[(?P<idx>\s*\d+\s*(,\s*\d+\s*)*)\]$")
 
@@ -379,6 +380,10 @@ def parse_study(cfg: dict, base: dict) -> Study:
             near = difflib.get_close_matches(k, SWEEP_KEYS, n=1)
             hint = f"; did you mean 'sweep.{near[0]}'?" if near else ""
             raise ConfigError(f"unknown sweep key 'sweep.{k}'{hint} (known: {', '.join(SWEEP_KEYS)})")
+    lim = sw.get("chatter_limit")
+    if lim is not None and (isinstance(lim, bool) or not isinstance(lim, (int, float)) or not lim > 0):
+        raise ConfigError(f"'sweep.chatter_limit' = {lim!r} must be a positive number [1/s] (the report's "
+                          "limit on median chatter_tv for the best-setting table)")
     n = sw.get("n_per_point", 1)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ConfigError(f"'sweep.n_per_point' = {n!r} must be a positive integer")

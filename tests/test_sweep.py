@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from tables import assert_same_table
 import pytest
 
 from smojax.config import ConfigError, load
@@ -104,7 +105,7 @@ def test_summary_matches_samples(reference):
 def test_same_rows_whatever_the_chunk_size(study_file, reference, tmp_path):
     res = run_sweep(load(study_file), tmp_path / "c5", chunk_size=5, progress=False, stream=io.StringIO())
     assert res.meta["n_chunks"] == 3 and len(list((tmp_path / "c5" / "chunks").glob("chunk_*.parquet"))) == 3
-    pd.testing.assert_frame_equal(res.samples, reference.samples)
+    assert_same_table(res.samples, reference.samples)
 
 
 DRIVER = textwrap.dedent('''
@@ -130,7 +131,7 @@ def test_same_rows_on_two_devices(study_file, reference, tmp_path):
     assert proc.returncode == 0, log
     meta = json.loads((tmp_path / "d2" / "meta.json").read_text())
     assert len(meta["devices"]) == 2
-    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "d2" / "samples.parquet"), reference.samples)
+    assert_same_table(pd.read_parquet(tmp_path / "d2" / "samples.parquet"), reference.samples)
 
 
 def test_resume_after_kill(study_file, reference, tmp_path):
@@ -153,8 +154,8 @@ def test_resume_after_kill(study_file, reference, tmp_path):
     res = run_sweep(load(study_file), out, resume=True, progress=False, stream=err)
     assert res.meta["complete"] and res.meta["chunks_done"] == 3 and len(res.meta["sessions"]) == 2
     assert res.meta["sessions"][-1]["chunks"] == 2  # only the missing chunks were computed
-    pd.testing.assert_frame_equal(res.samples, reference.samples)
-    pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), reference.samples)
+    assert_same_table(res.samples, reference.samples)
+    assert_same_table(pd.read_parquet(out / "samples.parquet"), reference.samples)
 
 
 def test_ctrl_c_stops_cleanly_and_resumes(study_file, reference, tmp_path):
@@ -173,7 +174,7 @@ def test_ctrl_c_stops_cleanly_and_resumes(study_file, reference, tmp_path):
         run_sweep(load(study_file), out, progress=False)
     res = run_sweep(load(study_file), out, resume=True, progress=False, stream=io.StringIO())
     assert res.meta["chunk_size"] == N // 2  # taken from the saved study
-    pd.testing.assert_frame_equal(res.samples, reference.samples)
+    assert_same_table(res.samples, reference.samples)
 
 
 def test_diverging_samples_are_flagged_and_the_rest_finish(tmp_path):
