@@ -305,7 +305,7 @@ if __name__ == "__main__":
         ap.add_argument("--dt", type=float, required=True)
         ap.add_argument("--t-final", type=float, required=True)
         ap.add_argument("--n", type=int, required=True)
-        ap.add_argument("--chunk", type=int, default=1024)
+        ap.add_argument("--chunk", type=int, default=4096)  # 2048 per device: larger batches amortise per-step overhead
         ap.add_argument("--devices", type=int, default=None)
         ap.add_argument("--no-noise", action="store_true")
         ap.add_argument("--noise", action="store_true")
