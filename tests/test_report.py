@@ -270,7 +270,7 @@ def run_folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "ex61"
     cfg = load(Path(__file__).parents[1] / "experiments/paper/ex61_fault1.toml",
                ["solver.t_final=2", "metrics.t_eval=1", "metrics.t_end=2"])
-    run(cfg, out, figures=False)
+    run(cfg, out, report=False)
     return out
 
 
