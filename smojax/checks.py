@@ -26,6 +26,7 @@ import numpy as np
 
 from . import synthesis
 from .decouple import Decoupled, check_assumption_2_1, decouple
+from .results import jsonable
 from .simulate import STABILITY_LIMIT
 from .system import AssumptionError, is_observable
 
@@ -78,7 +79,7 @@ class DesignReport:
         raise KeyError(f"no check named {name!r}; known: {[c.name for c in self.checks]}")
 
     def to_dict(self) -> dict:
-        d = {k: _jsonable(v) for k, v in asdict(self).items()}
+        d = {k: jsonable(v) for k, v in asdict(self).items()}
         d["admissible"] = self.admissible
         d["failures"] = [c.name for c in self.failures]
         d["warnings"] = [c.name for c in self.warnings]
@@ -94,29 +95,6 @@ class DesignReport:
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        if np.iscomplexobj(x):
-            if np.allclose(x.imag, 0):
-                x = x.real
-            else:
-                return [[float(v.real), float(v.imag)] for v in x.ravel()]
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if isinstance(x, complex):
-        return [x.real, x.imag]
-    return x
 
 
 def _m(x, prec=4) -> str:
@@ -411,7 +389,6 @@ def check_design(cfg: dict) -> DesignReport:
     m1 = float((F1 @ dec.C11 @ dec.E1).squeeze())
     m2 = float((F2 @ dec.C22 @ dec.E2).squeeze())
     if all(pr is not None for pr in pairs):
-        P1, Q1, P2, Q2 = pairs[0].P, pairs[0].Q, pairs[1].P, pairs[1].Q
         lp1, lp2 = pairs[0].eig_P[-1], pairs[1].eig_P[-1]
         mu1 = pairs[0].eig_Q[0] - 2 * g3 * lp1
         mu2 = pairs[1].eig_Q[0] - 2 * g4 * lp2

@@ -182,7 +182,7 @@ def decouple(system: System, method: str = "auto", T=None, S=None, physical=None
       AssumptionError naming Assumption 2.1, Section 3 or Assumption 4.1 when the design cannot work.
     """
     m = system.matrices(physical)
-    A, C, D, E = m["A"], m["C"], m["D"], m["E"]
+    A, C, D = m["A"], m["C"], m["D"]
     n, p, q = A.shape[0], C.shape[0], D.shape[1]
     if not n > p > q:
         raise AssumptionError(f"Section 2 requires n > p > q; got n = {n}, p = {p}, q = {q}")

@@ -683,8 +683,8 @@ def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, 
                     f"chatter_tv ≤ {chatter_limit:.3g} /s"
                     + ("" if given else " (no limit was given: the median of the median chatter_tv over the "
                                         "table's rows, so the choice is among the smoother half)")
-                    + f" and with no diverged sample (meets_limit False: none "
-                    f"qualifies; the lowest-chatter point is shown). Also in best_settings.csv.")
+                    + " and with no diverged sample (meets_limit False: none "
+                    "qualifies; the lowest-chatter point is shown). Also in best_settings.csv.")
     facts = []
     n = len(summary)
     n_all = meta.get("n_grid_points")

@@ -39,25 +39,31 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
-def _jsonable(o):
+def jsonable(o):
+    """NumPy scalars and arrays as plain JSON values; NaN/inf as null; a complex number as
+    [re, im] unless it is real."""
+    if isinstance(o, dict):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(x) for x in o]
+    if isinstance(o, np.ndarray):
+        if np.iscomplexobj(o) and np.allclose(o.imag, 0):
+            o = o.real
+        return jsonable(o.tolist())
+    if isinstance(o, (complex, np.complexfloating)):
+        return jsonable(o.real) if o.imag == 0 else [float(o.real), float(o.imag)]
     if isinstance(o, (np.floating, float)):
         return None if not np.isfinite(o) else float(o)
-    if isinstance(o, (np.integer,)):
+    if isinstance(o, np.integer):
         return int(o)
-    if isinstance(o, (np.bool_,)):
+    if isinstance(o, np.bool_):
         return bool(o)
-    if isinstance(o, np.ndarray):
-        return [_jsonable(x) for x in o.tolist()]
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(x) for x in o]
     return o
 
 
 def write_json(path: Path, obj) -> None:
     """JSON with NaN/inf written as null (strict JSON), atomically."""
-    text = json.dumps(_jsonable(obj), indent=2, ensure_ascii=False)
+    text = json.dumps(jsonable(obj), indent=2, ensure_ascii=False)
     _atomic(Path(path), lambda tmp: Path(tmp).write_text(text + "\n"))
 
 

@@ -26,7 +26,7 @@ from jax import lax
 
 from . import injection, metrics as metric_acc, signals
 from .decouple import Decoupled
-from .metrics import METRICS, MetricSpec  # noqa: F401  (re-exported)
+from .metrics import MetricSpec
 from .observer import Design, fault_hat, observer_rhs, sigmas
 from .system import System
 
