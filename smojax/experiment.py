@@ -6,6 +6,7 @@ keys a study may vary per sample without recompiling.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -51,9 +52,7 @@ def build_system(cfg: dict) -> System:
         if unknown:
             raise ConfigError(f"system.physical: unknown parameter(s) {sorted(unknown)} for {s['kind']}; "
                               f"known: {sorted(base.physical)}")
-        sys_ = BUILTIN[s["kind"]](**s["physical"])
-        sys_ = System(name=sys_.name, build=sys_.build, nonlinearity=sys_.nonlinearity,
-                      physical=sys_.physical, input_law=law, state_names=sys_.state_names)
+        sys_ = dataclasses.replace(BUILTIN[s["kind"]](**s["physical"]), input_law=law)
     p = sys_.matrices()["C"].shape[0]
     if law.K and np.shape(law.K)[1] != p:
         raise ConfigError(f"input.K must have p = {p} columns (one per output), got {np.shape(law.K)}")
