@@ -249,7 +249,7 @@ def done_chunks(out: Path, p: Plan) -> set[int]:
 
 
 def _canon(cfg: dict) -> str:
-    return json.dumps(results._jsonable(cfg), sort_keys=True)
+    return json.dumps(results.jsonable(cfg), sort_keys=True)
 
 
 def _diff_keys(a, b, prefix="") -> list[str]:
@@ -295,7 +295,7 @@ def _prepare(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype) -
                                             "(no study.json, meta.json or config.toml); not deleting it")
     p = plan(cfg, chunk_size, dtype, saved=saved["config"] if saved else None)
     if saved is not None and _canon(saved["config"]) != _canon(p.cfg):
-        keys = _diff_keys(results._jsonable(saved["config"]), results._jsonable(p.cfg))
+        keys = _diff_keys(results.jsonable(saved["config"]), results.jsonable(p.cfg))
         raise ConfigError(f"--resume: {out} was started with a different config (differs in: "
                           f"{', '.join(keys)}); resume with the same config and --set/--chunk-size/"
                           "--dtype, or choose a new --out")
