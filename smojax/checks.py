@@ -26,6 +26,7 @@ import numpy as np
 
 from . import synthesis
 from .decouple import Decoupled, check_assumption_2_1, decouple
+from .observer import sliding_gains
 from .results import jsonable
 from .simulate import STABILITY_LIMIT
 from .system import AssumptionError, is_observable
@@ -386,8 +387,7 @@ def check_design(cfg: dict) -> DesignReport:
     # ---- Lemma 4.7 (4.11), (4.12), (4.13)
     rho1, rho2 = design.rho1, design.rho2
     nA12, nA21 = _norm(dec.A12), _norm(dec.A21)
-    m1 = float((F1 @ dec.C11 @ dec.E1).squeeze())
-    m2 = float((F2 @ dec.C22 @ dec.E2).squeeze())
+    m1, m2 = sliding_gains(design, dec)
     if all(pr is not None for pr in pairs):
         lp1, lp2 = pairs[0].eig_P[-1], pairs[1].eig_P[-1]
         mu1 = pairs[0].eig_Q[0] - 2 * g3 * lp1

@@ -27,7 +27,7 @@ from jax import lax
 from . import injection, metrics as metric_acc, signals
 from .decouple import Decoupled
 from .metrics import MetricSpec
-from .observer import Design, fault_hat, observer_rhs, sigmas
+from .observer import Design, fault_hat, observer_rhs, sigmas, sliding_gains
 from .system import System
 
 SCHEMES = ("rk4", "semi_implicit", "euler")
@@ -71,7 +71,8 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
         Ts = params["noise"]["sample_period"]
 
         def noise_at(k):
-            idx = jnp.where(Ts > dt, jnp.floor(k * dt / Ts + 1e-9), k).astype(jnp.int32)
+            held = Ts > dt  # else a new draw every step; the safe divisor keeps 0/0 out of both branches
+            idx = jnp.where(held, jnp.floor(k * dt / jnp.where(held, Ts, dt) + 1e-9), k).astype(jnp.int32)
             return signals.noise(noise_kind, params["noise"], key, idx, p)
 
         def plant_rhs(t, x, ny):
@@ -115,15 +116,15 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
             k4, _ = observer_stage(t + dt, zh + dt * k3, v4, u4, w)
             return zh + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), sig
 
-        def step_explicit(k, x, zh):
+        def step_explicit(k, x, zh, ny, ny_next):
             t = k * dt
-            x1, stages = plant_step(t, x, noise_at(k))
+            x1, stages = plant_step(t, x, ny)
             zh1, (s1, s2) = observer_step(t, zh, stages)
             _, u, fa, d = stages[0]
             return x1, zh1, dict(fault=fa, fault_hat=fault_hat(s1, rho1, d3), sigma1=s1, sigma2=s2,
                                  u=u[0], d=d[0])
 
-        def step_semi_implicit(k, x, zh):
+        def step_semi_implicit(k, x, zh, ny, ny_next):
             """RK4 with both injections held over the step and solved implicitly at its end.
 
             ẑ⁺(w) = ẑ₀ + J w is exact up to O(dt³·w²) (w enters the observer affinely; J from one
@@ -133,14 +134,14 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
             compared with the fault's mean over that step (RK4's quadrature of its stage values).
             """
             t = k * dt
-            x1, stages = plant_step(t, x, noise_at(k))
+            x1, stages = plant_step(t, x, ny)
 
             def phi(w):
                 return observer_step(t, zh, stages, w)
 
             zh0, J, (s1, s2) = jax.vmap(lambda e: jax.jvp(phi, (w0,), (e,), has_aux=True),
                                         out_axes=(None, 0, None))(eye2)
-            r1, r2 = sigmas(des_j, dec_j, zh0, S @ (C @ x1 + noise_at(k + 1)))
+            r1, r2 = sigmas(des_j, dec_j, zh0, S @ (C @ x1 + ny_next))
             m1 = (des_j.F1 @ dec_j.C11 @ J[0, :n1])[0]
             m2 = (des_j.F2 @ dec_j.C22 @ J[1, n1:])[0]
             w1 = injection.implicit(design.injection, r1, m1, rho1, d3)
@@ -155,10 +156,11 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
         step = step_semi_implicit if scheme == "semi_implicit" else step_explicit
 
         def body(carry, k):
-            x, zh, acc = carry
+            x, zh, ny, acc = carry  # ny: the sensor noise of step k, drawn once (by step k − 1)
             t = k * dt
             active = t < t_final - 0.5 * dt
-            x1, zh1, aux = step(k, x, zh)
+            ny_next = noise_at(k + 1)
+            x1, zh1, aux = step(k, x, zh, ny, ny_next)
             x1, zh1 = jnp.where(active, x1, x), jnp.where(active, zh1, zh)
             z_err = zh - T @ x
             ok = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(zh))
@@ -166,9 +168,10 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
             acc = metric_acc.update(acc, t=t, dt=dt, error=aux["fault_hat"] - aux["fault"],
                                     sigma1=aux["sigma1"], state_err_sq=jnp.sum(z_err * z_err), ok=ok,
                                     active=active, band=band, t_eval=metrics.t_eval, t_end=t_end)
-            return (x1, zh1, acc), dict(aux, t=t, x=x, zhat=zh)
+            return (x1, zh1, ny_next, acc), dict(aux, t=t, x=x, zhat=zh)
 
-        carry = (jnp.asarray(params["x0"], dtype), (T @ params["xhat0"]).astype(dtype), metric_acc.init(dtype))
+        carry = (jnp.asarray(params["x0"], dtype), (T @ params["xhat0"]).astype(dtype), noise_at(0),
+                 metric_acc.init(dtype))
         if record_every:
             n_rec = n_steps // record_every
 
@@ -183,15 +186,13 @@ def make_simulator(system: System, dec: Decoupled, design: Design, *, fault_kind
         else:
             carry, _ = lax.scan(lambda c, k: (body(c, k)[0], None), carry, jnp.arange(n_steps))
             trace = None
-        return metric_acc.finalise(carry[2], dt), trace
+        return metric_acc.finalise(carry[-1], dt), trace
 
     return simulate
 
 
 def stability_ratio(design: Design, dec: Decoupled, dt, rho1=None, delta3=None, rho2=None, delta4=None):
     """dt·ρ₁m₁/δ₃ and dt·ρ₂m₂/δ₄: |λ|dt of the boundary-layer modes σ̇ ≈ −(ρm/δ)σ (DESIGN.md)."""
-    from .observer import sliding_gains
-
     m1, m2 = sliding_gains(design, dec)
     rho1 = design.rho1 if rho1 is None else rho1
     rho2 = design.rho2 if rho2 is None else rho2
