@@ -12,7 +12,8 @@ it, so there is no converged value to reach.
     python benchmarks/mc4096.py --quick    # 256 samples, 4 s horizon, 4 samples for diffrax: a smoke test
 
 Implementations, each measurement in a fresh subprocess (its peak RSS from getrusage is its own):
-* smojax `run_sweep` (jit(vmap) chunks over every device), rk4 and semi_implicit, float64 and float32;
+* smojax `run_sweep` (jit(vmap) chunks over every device), rk4, semi_implicit and imex3, float64 and
+  float32;
 * NumPy written by a performance-aware engineer (benchmarks/ex61_soa.py: structure of arrays,
   expanded 3×3 products, sin/cos(ωt) shared by all samples with per-sample phases through the
   angle-addition identity, RK4; no JAX), on one process and split over one process per core;
@@ -25,11 +26,12 @@ Measured:
 1. throughput (sample-steps/s), the same 2400 steps at dt = 1e-4 for every scheme and
    implementation, the fault's onset moved to 1/6 of that horizon so that the fault is evaluated
    in the same 5/6 of the steps as in the 12 s workload. From it: float32 speedup, the
-   semi-implicit per-step cost over rk4's, and the ratio against the faster NumPy.
+   semi-implicit and imex3 per-step costs over rk4's, and the ratio against the faster NumPy.
 2. time-to-accuracy: the time to MC-4096's median rms_error within 10 % of the converged one.
    Converged: smojax semi_implicit at dt = 1e-4 on the first 64 samples (12 s). Each method's
-   accuracy is judged on those 64 samples, against the converged median of the same samples: the largest semi-implicit dt and rk4 dt that pass (rk4 is unstable above
-   dt ≈ 1.9e-4 here), the loosest diffrax rtol that passes on its first 64 samples (atol = rtol/100).
+   accuracy is judged on those 64 samples, against the converged median of the same samples: the
+   largest semi-implicit, imex3 and rk4 dt that pass (rk4 is unstable above dt ≈ 1.9e-4 here), the
+   loosest diffrax rtol that passes on its first 64 samples (atol = rtol/100).
    Then
    - smojax: compile + run of MC-4096 at that dt, measured (float64 and float32);
    - NumPy: its RK4 at the rk4 dt found (its rms_error equals smojax rk4's, step 0), the per-step
@@ -41,7 +43,8 @@ Measured:
    The ratios take each method's fastest configuration that reaches the accuracy; its times
    include compilation (the *_run_only ratios leave it out), not the import of JAX.
 The last line is one JSON object (throughput_ratio_vs_numpy_soa, time_to_accuracy_ratio_vs_numpy_soa,
-time_to_accuracy_ratio_vs_diffrax, float32_speedup, semi_implicit_cost_ratio, peak_rss_mb, raw numbers).
+time_to_accuracy_ratio_vs_diffrax, float32_speedup, semi_implicit_cost_ratio, imex3_cost_ratio, peak_rss_mb,
+raw numbers).
 """
 from __future__ import annotations
 
@@ -72,14 +75,17 @@ DRAW_KEYS = tuple(RANDOM)  # the order of the columns of the draws: a₀, a₁ f
 
 FULL = dict(n=4096, t_acc=12.0, t_eval=4.0, t_end=12.0, thr_dt=1e-4, thr_steps=2400, check_n=64, check_dt=1e-4,
             check_t=2.5, ref_n=64, ref_dt=1e-4, semi_dts=(5e-3, 3e-3, 2e-3, 1e-3, 5e-4),
+            imex_dts=(1.5e-2, 1.2e-2, 1e-2, 8e-3, 6e-3, 4e-3),
             rk4_dts=(1.8e-4, 1.5e-4, 1e-4), diffrax_n=64, diffrax_timing_n=256,
             rtols={"Kvaerno5": (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-5), "Tsit5": (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)})
 # a smoke test: W = [3, 4] s keeps the fault's onset at 2 s (a spike of f̂_a − f_a as short as the
 # boundary layer's 67 µs, which no affordable dt resolves) out of the window
 QUICK = dict(n=256, t_acc=4.0, t_eval=3.0, t_end=4.0, thr_dt=1e-4, thr_steps=300, check_n=16, check_dt=1.5e-4,
-             check_t=2.2, ref_n=16, ref_dt=1e-4, semi_dts=(3e-3, 1e-3), rk4_dts=(1.5e-4,), diffrax_n=4, diffrax_timing_n=8,
+             check_t=2.2, ref_n=16, ref_dt=1e-4, semi_dts=(3e-3, 1e-3), imex_dts=(1e-2, 5e-3), rk4_dts=(1.5e-4,),
+             diffrax_n=4, diffrax_timing_n=8,
              rtols={"Kvaerno5": (1e-2, 1e-3), "Tsit5": (1e-4, 1e-6)})
 ATOL_RATIO = 1e-2
+SMOJAX_SCHEMES = ("rk4", "semi_implicit", "imex3")
 
 
 def _peak_mb() -> float:
@@ -358,7 +364,7 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
     thr_kw = dict(dt=hdt, t_final=th, t_eval=th / 2, t_end=th, t0=th / 6, n=n)
     print(f"1. throughput: {hs} steps at dt = {hdt:g}, fault from {th / 6:g} s, {n} samples", file=sys.stderr)
     thr = {}
-    for scheme in ("rk4", "semi_implicit"):
+    for scheme in SMOJAX_SCHEMES:
         for dtype in ("float64", "float32"):
             thr[f"smojax_{scheme}_{dtype}"] = smo(f"smojax {scheme} {dtype}", scheme=scheme, dtype=dtype, **thr_kw)
     thr["numpy_1proc"] = npy("numpy rk4, 1 process", **thr_kw)
@@ -386,15 +392,17 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
         return found, rows
 
     semi_dt, semi_scan = scan("semi_implicit", S["semi_dts"])
+    imex_dt, imex_scan = scan("imex3", S["imex_dts"])
     rk4_dt, rk4_scan = scan("rk4", S["rk4_dts"])
     tta = {}
-    if semi_dt is not None:
+    for scheme, sdt in (("semi_implicit", semi_dt), ("imex3", imex_dt)):
+        if sdt is None:
+            continue
         for dtype in ("float64", "float32"):
-            r = smo(f"smojax semi_implicit dt={semi_dt:g} {dtype}", scheme="semi_implicit", dt=semi_dt, dtype=dtype,
-                    n=n, dump=True)
+            r = smo(f"smojax {scheme} dt={sdt:g} {dtype}", scheme=scheme, dt=sdt, dtype=dtype, n=n, dump=True)
             err = rel_err(r["rms"][:rn], ref_rms)
-            tta[f"smojax_semi_implicit_{dtype}"] = dict(
-                seconds=r["compile_s"] + r["run_s"], run_s=r["run_s"], compile_s=r["compile_s"], dt=semi_dt,
+            tta[f"smojax_{scheme}_{dtype}"] = dict(
+                seconds=r["compile_s"] + r["run_s"], run_s=r["run_s"], compile_s=r["compile_s"], dt=sdt,
                 rel_err=err, accurate=err <= TOL and r["diverged"] == 0, how="measured", peak_rss_mb=r["peak_rss_mb"],
                 median_rms_all=r["median_rms"])
     if rk4_dt is not None:
@@ -452,6 +460,7 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
         dx_key, dx = min(((k, v) for k, v in tta.items() if k.startswith("diffrax")), key=lambda kv: kv[1]["seconds"])
     r64, r32 = thr["smojax_rk4_float64"], thr["smojax_rk4_float32"]
     s64, s32 = thr["smojax_semi_implicit_float64"], thr["smojax_semi_implicit_float32"]
+    i64, i32 = thr["smojax_imex3_float64"], thr["smojax_imex3_float32"]
     ratio = lambda a, b: (a / b) if a and b else None  # noqa: E731
 
     print(f"\nMC-{n}, Example 6.1 fault 1, noise-free ({cores} CPU cores; smojax on {len(r64['devices'])} devices)")
@@ -468,10 +477,9 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
         off = "     –" if v["rel_err"] is None else f"{100 * v['rel_err']:6.1f}%"
         print(f"{k:36s} {setting:>12s} {v['seconds']:10.1f} {off:>7s} {v['peak_rss_mb']:8.0f}  "
               f"{v['how']}{'' if v['accurate'] else ' (not accurate)'}")
-    print("scans (median rms, % off): semi_implicit "
-          + ", ".join(f"dt={k:g}: {v['median_rms']:.4g} ({100 * v['rel_err']:.1f} %)" for k, v in semi_scan.items())
-          + "; rk4 " + ", ".join(f"dt={k:g}: {v['median_rms']:.4g} ({100 * v['rel_err']:.1f} %)"
-                                  for k, v in rk4_scan.items()))
+    print("scans (median rms, % off): " + "; ".join(
+        name + " " + ", ".join(f"dt={k:g}: {v['median_rms']:.4g} ({100 * v['rel_err']:.1f} %)" for k, v in sc.items())
+        for name, sc in (("semi_implicit", semi_scan), ("imex3", imex_scan), ("rk4", rk4_scan))))
     for solver, rr in diffrax.items():
         r = rr["scan"]
         print(f"diffrax {solver} (compile {r['compile_s']:.1f} s): " + ", ".join(
@@ -486,7 +494,8 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
           f"{fmt(ratio(dx and dx['seconds'], sj and sj['seconds']))} {dx_key}"
           + ("" if dx and dx["accurate"] else " (diffrax never reached the accuracy: a lower bound)")
           + f"; float32 {fmt(ratio(r32['sample_steps_per_s'], r64['sample_steps_per_s']))}, semi-implicit step cost "
-          f"{fmt(ratio(r64['sample_steps_per_s'], s64['sample_steps_per_s']))} rk4's")
+          f"{fmt(ratio(r64['sample_steps_per_s'], s64['sample_steps_per_s']))} rk4's, imex3 step cost "
+          f"{fmt(ratio(r64['sample_steps_per_s'], i64['sample_steps_per_s']))} rk4's")
     summary = dict(
         workload=f"MC-{n}", quick=quick, t_final=T, window=[te, tw], cores=cores, devices=r64["devices"],
         throughput_ratio_vs_numpy_soa=ratio(r64["sample_steps_per_s"], np_best["sample_steps_per_s"]),
@@ -501,15 +510,19 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
         float32_speedup_semi_implicit=ratio(s32["sample_steps_per_s"], s64["sample_steps_per_s"]),
         semi_implicit_cost_ratio=ratio(r64["sample_steps_per_s"], s64["sample_steps_per_s"]),
         semi_implicit_cost_ratio_float32=ratio(r32["sample_steps_per_s"], s32["sample_steps_per_s"]),
+        imex3_cost_ratio=ratio(r64["sample_steps_per_s"], i64["sample_steps_per_s"]),
+        imex3_cost_ratio_float32=ratio(r32["sample_steps_per_s"], i32["sample_steps_per_s"]),
+        float32_speedup_imex3=ratio(i32["sample_steps_per_s"], i64["sample_steps_per_s"]),
         peak_rss_mb=sj and sj.get("peak_rss_mb"),
         smojax_time_to_accuracy_s=sj and sj["seconds"], smojax_time_to_accuracy_run_s=sj and sj["run_s"],
         smojax_best=sj_key, numpy_best=np_key, diffrax_best=dx_key,
         converged_median_rms=conv, reference=dict(scheme="semi_implicit", dt=S["ref_dt"], n=rn, t_final=T),
-        semi_implicit_dt=semi_dt, rk4_dt=rk4_dt,
+        semi_implicit_dt=semi_dt, imex3_dt=imex_dt, rk4_dt=rk4_dt,
         sample_steps_per_s={k: v["sample_steps_per_s"] for k, v in thr.items()},
         throughput_peak_rss_mb={k: v["peak_rss_mb"] for k, v in thr.items()},
         time_to_accuracy={k: {kk: vv for kk, vv in v.items()} for k, v in tta.items()},
-        scans=dict(semi_implicit={str(k): v for k, v in semi_scan.items()}, rk4={str(k): v for k, v in rk4_scan.items()},
+        scans=dict(semi_implicit={str(k): v for k, v in semi_scan.items()}, imex3={str(k): v for k, v in imex_scan.items()},
+                   rk4={str(k): v for k, v in rk4_scan.items()},
                    diffrax={s: {part: dict(n=r["n"], compile_s=r["compile_s"], rows=r["rows"]) for part, r in rr.items()}
                             for s, rr in diffrax.items()}),
         check_max_abs_rms_diff=check_rms, check_max_abs_draw_diff=check_draws)

@@ -37,7 +37,7 @@ NOISE, SENSOR = 1e-3, 1e-3  # --noise: uniform ±1e-3 on y from a 1 kHz sensor
 # Both schemes at the same step by default, so that "cost per step" compares the same work on the
 # same trajectory (XLA's sin is slower on larger arguments, so a step's cost depends a little on where
 # in the run it is); --dt semi_implicit=3e-3 gives the step the semi-implicit scheme converges at.
-DT = {"rk4": 1e-4, "semi_implicit": 1e-4}
+DT = {"rk4": 1e-4, "semi_implicit": 1e-4, "imex3": 1e-4}
 
 
 def overrides(scheme: str, dt: float, steps: int, n: int, shared_phase: bool, noise: bool) -> dict:

@@ -425,6 +425,10 @@ def _check_cross(cfg: dict) -> None:
             raise ConfigError(f"disturbance.{k} must have the shape of disturbance.amplitude "
                               f"{amp.shape} (q rows of K sine components), got {np.shape(d[k])}")
     sol, met = cfg["solver"], cfg["metrics"]
+    try:
+        SCHEMES.registry()[sol["scheme"]].check_law(INJECTIONS.registry()[o["injection"]])
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     if sol["dt"] >= sol["t_final"]:
         raise ConfigError(f"solver.dt = {sol['dt']} must be smaller than solver.t_final = {sol['t_final']}")
     t_end = met["t_end"] if met["t_end"] is not None else sol["t_final"]

@@ -11,7 +11,14 @@ integrator (docs/paper-to-code.md, "Stiffness").
 `semi_implicit` runs a tableau with both injections held over the step and solved implicitly at its
 end (`injection.InjectionLaw.implicit`), and takes the quadrature weights of the fault's step mean
 from the same tableau. A law without an implicit solution is injected explicitly instead, and the
-tableau's limit applies again.
+tableau's limit applies again. Holding w over the step makes the sliding motion first order in dt.
+
+`imex3` splits (4.2)–(4.3) additively, ż = F(ẑ) + Ē·w(σ(ẑ)): the smooth part F by the explicit
+tableau of an implicit–explicit Runge–Kutta pair, the injections Ē·w by its diagonally implicit one,
+each implicit stage's σ solved by the law's implicit form (Ascher, Ruuth and Spiteri, "Implicit–
+explicit Runge–Kutta methods for time-dependent partial differential equations", Appl. Numer. Math.
+25, 1997: the (4,4,3) pair). Third order in dt for the sliding motion too, L-stable in the boundary
+layer, and the plant by the explicit tableau of the same pair.
 """
 from __future__ import annotations
 
@@ -19,6 +26,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
+import jax
 import numpy as np
 
 from .injection import INJECTIONS
@@ -73,15 +81,56 @@ class ButcherTableau:
 
 
 @dataclass(frozen=True)
+class AdditiveTableau:
+    """An implicit–explicit Runge–Kutta pair y' = F(y) + G(y) with one c: stage i is
+    yᵢ = y₀ + dt Σⱼ<ᵢ a_explicit[i][j] Fⱼ + dt Σⱼ≤ᵢ a_implicit[i][j] Gⱼ. Both parts stiffly accurate
+    (their weights are their last rows, c = 1 there), so the step's end is the last stage; the first
+    implicit column is zero, so G is never evaluated explicitly."""
+
+    c: tuple
+    a_explicit: tuple  # row i: the i coefficients of the earlier stages
+    a_implicit: tuple  # row i: the i + 1 coefficients of the earlier stages and its own
+
+    def __post_init__(self):
+        s = len(self.c)
+        E, I = self.matrices()
+        if (any(len(r) != i for i, r in enumerate(self.a_explicit))
+                or any(len(r) != i + 1 for i, r in enumerate(self.a_implicit))):
+            raise ValueError("AdditiveTableau: explicit rows of 0, …, s−1 entries, implicit rows of 1, …, s")
+        if not (np.allclose(E.sum(1), self.c) and np.allclose(I.sum(1), self.c) and math.isclose(self.c[-1], 1.0)
+                and np.allclose(I[:, 0], 0.0) and s > 1):
+            raise ValueError("AdditiveTableau: rows must sum to c, c ends at 1, the implicit first column is 0")
+
+    @property
+    def stages(self) -> int:
+        return len(self.c)
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        s = len(self.c)
+        E, I = np.zeros((s, s)), np.zeros((s, s))
+        for i, (re_, ri) in enumerate(zip(self.a_explicit, self.a_implicit)):
+            E[i, :len(re_)], I[i, :len(ri)] = re_, ri
+        return E, I
+
+    def plant_tableau(self) -> ButcherTableau:
+        """The explicit part as an explicit tableau: stages 1 … s−1, weights its last row (the
+        last stage's F is never used)."""
+        return ButcherTableau(c=self.c[:-1], a=self.a_explicit[:-1], b=self.a_explicit[-1])
+
+
+@dataclass(frozen=True)
 class Scheme:
     """An explicit Runge–Kutta scheme. `held_injection`: the injections are held over the step and
-    solved at its end (semi-implicit) instead of being evaluated at every stage."""
+    solved at its end (semi-implicit) instead of being evaluated at every stage. `imex`: an
+    implicit–explicit pair whose implicit part takes the injections (then `tableau` is its explicit
+    part, which integrates the plant)."""
 
     name: str
     tableau: ButcherTableau
     order: int
     held_injection: bool = False
     differentiable: bool = True  # its step has gradients (`smojax tune` refuses a scheme without)
+    imex: AdditiveTableau | None = None
 
     @cached_property
     def explicit_limit(self) -> float:
@@ -89,7 +138,14 @@ class Scheme:
 
     def implicit_for(self, law) -> bool:
         """Whether this scheme solves `law` implicitly (so that ρ/δ sets no limit on dt)."""
-        return self.held_injection and law.implicit is not None
+        return (self.held_injection or self.imex is not None) and law.implicit is not None
+
+    def check_law(self, law) -> None:
+        """An `imex` scheme solves each implicit stage for w and needs a law with an implicit form and
+        no internal state (a stateful law's state would need its own stage equations)."""
+        if self.imex is not None and (law.implicit is None or jax.tree.leaves(law.init(np.float64))):
+            raise ValueError(f"solver.scheme = {self.name!r} needs an injection law with an implicit form and no "
+                             f"internal state; {law.name!r} is not one: use solver.scheme = \"semi_implicit\"")
 
     def stability_limit(self, law) -> float | None:
         """|λ|dt bound of the boundary-layer mode under `law`; None where there is none."""
@@ -106,7 +162,14 @@ HEUN = ButcherTableau(c=(0.0, 1.0), a=((), (1.0,)), b=(0.5, 0.5))
 RK4 = ButcherTableau(c=(0.0, 0.5, 0.5, 1.0), a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
                      b=(1 / 6, 1 / 3, 1 / 3, 1 / 6))
 
+# Ascher, Ruuth and Spiteri (1997), §2.8: the four-stage, third-order pair (4,4,3), L-stable.
+ARS443 = AdditiveTableau(
+    c=(0.0, 1 / 2, 2 / 3, 1 / 2, 1.0),
+    a_explicit=((), (1 / 2,), (11 / 18, 1 / 18), (5 / 6, -5 / 6, 1 / 2), (1 / 4, 7 / 4, 3 / 4, -7 / 4)),
+    a_implicit=((0.0,), (0.0, 1 / 2), (0.0, 1 / 6, 1 / 2), (0.0, -1 / 2, 1 / 2, 1 / 2), (0.0, 3 / 2, -3 / 2, 1 / 2, 1 / 2)))
+
 SCHEMES.register(Scheme("semi_implicit", RK4, order=4, held_injection=True))
+SCHEMES.register(Scheme("imex3", ARS443.plant_tableau(), order=3, imex=ARS443))
 SCHEMES.register(Scheme("rk4", RK4, order=4))
 SCHEMES.register(Scheme("heun", HEUN, order=2))
 SCHEMES.register(Scheme("euler", EULER, order=1))

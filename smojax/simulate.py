@@ -34,7 +34,7 @@ from .metrics import MetricSpec
 from .observer import observer_rhs, sigmas
 from .sampled import DISCRETISATIONS, IMPLEMENTATIONS, Discretisation
 from .schemes import SCHEMES, ButcherTableau, Scheme
-from .smallmat import materialize, matvec as mv
+from .smallmat import materialize, matvec as mv, once
 from .system import System
 from .timegrid import GRIDS, StepGrid
 
@@ -64,6 +64,7 @@ class Model:
     grid: StepGrid = GRIDS["uniform"]
     discretisation: Discretisation | None = None  # None: the continuous observer
     sampled_const: Any = ()  # what the discretisation computes once per run (`Discretisation.prepare`)
+    one: Any = 1.0  # a traced 1 (dt/dt): `smallmat.materialize` divides by it
 
     @property
     def noise(self):
@@ -138,13 +139,14 @@ def plant_rhs(model: Model, params, t, x, ny, buffer):
 
 def _plant_step(model: Model, params, state: State, t, dt):
     """x over [t, t + dt] with the scheme's tableau, and the stage values the observer sees."""
-    return rk_step(model.scheme.tableau,
-                   lambda ts, x, i: plant_rhs(model, params, ts, x, state.noise, state.sensor), t, state.x, dt)
+    rhs = once(lambda ts, x: plant_rhs(model, params, ts, x, state.noise, state.sensor), model.one)
+    return rk_step(model.scheme.tableau, lambda ts, x, i: rhs(ts, x), t, state.x, dt)
 
 
 def _fbar(model: Model, t, zh, u):
     """f̄ = T f(T⁻¹ẑ, u, t) with the nominal coefficients: the observer's copy of the nonlinearity."""
-    return mv(model.dec.T, model.system.nonlinearity(mv(model.dec.Tinv, zh), u, t, model.coeffs))
+    f = once(model.system.nonlinearity, model.one)
+    return mv(model.dec.T, f(mv(model.dec.Tinv, zh), u, t, model.coeffs))
 
 
 def _observer_step(model: Model, des, t, zh, q, stages, dt, w=None):
@@ -212,6 +214,50 @@ def _advance(model: Model, params, state: State, k, t, dt, v_end):
         u=stages[0].u[0], d=stages[0].d[0])
 
 
+def _imex_advance(model: Model, params, state: State, k, t, dt, v_end):
+    """x and ẑ over [t, t + dt] by an implicit–explicit pair (`schemes.AdditiveTableau`): the plant
+    and the observer's smooth part F (all of (4.2)–(4.3) but Ē₁w₁ + Ē₂w₂) by its explicit tableau,
+    the injections by its implicit one. Implicit stage i is ẑᵢ = ẑᵢ* + dt·aᵢᵢ·(Ē₁wᵢ₁ + Ē₂wᵢ₂), ẑᵢ*
+    from the earlier stages, so σⱼ = σⱼ(ẑᵢ*) + dt·aᵢᵢ·mⱼ·wᵢⱼ with mⱼ = FⱼC̄ⱼⱼĒⱼ exactly (w₁ moves
+    only ẑ₁, w₂ only ẑ₂): the law's implicit form solves it. The last stage lies at t + dt and is the
+    step's end; its σ is taken from the measurement held over the step.
+
+    f̂_a is the law's reading of the step's mean injection Σᵢ bᵢwᵢ₁ (the implicit weights: ẑ moves
+    by dt·Ē₁ times it), compared with the fault's mean over the step, the explicit weights'
+    quadrature of its stage values (both third order)."""
+    des, dec, ark = params["design"], model.dec, model.scheme.imex
+    law = des.law
+    g = des.injection_params(0), des.injection_params(1)
+    x1, stages = _plant_step(model, params, state, t, dt)
+    E, m = model.held["E"], model.held["m"]
+    AE, AI = ark.a_explicit, ark.a_implicit
+    Fs, ws = [], []  # the stages' smooth parts and injections (w₁, w₂)
+    for i in range(ark.stages):
+        zi = state.zhat
+        for a, F in zip(AE[i], Fs):
+            if a:
+                zi = zi + (dt * a) * F
+        for a, w in zip(AI[i][1:i], ws[1:]):  # the implicit first column is 0: G₀ is never needed
+            if a:
+                zi = zi + (dt * a) * (w[0] * E[0] + w[1] * E[1])
+        last = i == ark.stages - 1
+        if i:
+            h = dt * AI[i][i]
+            r = sigmas(des, dec, zi, v_end(x1) if last else stages[i].v)
+            w = tuple(law.implicit(r[j], h * m[j], g[j], (), dt)[0] for j in (0, 1))
+            zi = zi + h * (w[0] * E[0] + w[1] * E[1])
+        ws.append(w if i else None)
+        if not last:
+            st = stages[i]
+            Fs.append(materialize(observer_rhs(des, dec, _fbar(model, t + ark.c[i] * dt, zi, st.u), zi, st.v, st.u,
+                                               0.0, 0.0), dt / dt))
+    s1, s2 = sigmas(des, dec, state.zhat, stages[0].v)
+    w1 = sum(b * w[0] for b, w in zip(AI[-1][1:], ws[1:]) if b)
+    fa_mean = sum(b * st.fault for b, st in zip(AE[-1], stages) if b)
+    return x1, zi, state.injection, dict(fault=fa_mean, fault_hat=law.reading(w1, s1, g[0], (), held=True),
+                                         sigma1=s1, sigma2=s2, u=stages[0].u[0], d=stages[0].d[0])
+
+
 def _sampled_advance(model: Model, params, state: State, k, t, dt):
     """The sampled observer (`sampled`): the plant over [t, t + dt]; at a sample instant the observer
     takes its step of Ts from the sampled v and u and the held f̂_a, σ₁, σ₂ are renewed."""
@@ -249,7 +295,8 @@ def step(state: State, k, params, model: Model) -> tuple[State, dict]:
         # from it, instead of being smeared back over this one
         v_end = lambda x1: model.dec.S @ sensors.measure(  # noqa: E731
             sensor, sensors.live(pl, sensor, x1, state.noise), state.sensor)
-        x1, zh1, q1, out = _advance(model, params, state, k, t, dt, v_end)
+        advance = _advance if model.scheme.imex is None else _imex_advance
+        x1, zh1, q1, out = advance(model, params, state, k, t, dt, v_end)
         held1, renewed = state.held, True
     else:
         x1, zh1, q1, held1, out, renewed = _sampled_advance(model, params, state, k, t, dt)
@@ -288,8 +335,14 @@ def held_injection_gain(dec: Decoupled, des, tableau: ButcherTableau, dt) -> dic
         rhs = lambda ts, z, i: (observer_rhs(des, dec, f0, z, v0, u0, w1, w2), None)  # noqa: E731
         return rk_step(tableau, rhs, zero, z0, dt)[0]
 
-    return dict(J=jnp.stack([column(*wi) for wi in w]),
-                E=jnp.stack([observer_rhs(des, dec, f0, z0, v0, u0, *wi) for wi in w]))
+    return dict(J=jnp.stack([column(*wi) for wi in w]), E=injection_directions(dec, des, dtype))
+
+
+def injection_directions(dec: Decoupled, des, dtype=None):
+    """Ē = (Ē₁; Ē₂), (2, n): the directions in which w₁ and w₂ enter ż (4.2)–(4.3)."""
+    n = dec.T.shape[0]
+    dtype = dtype or dec.T.dtype
+    return jnp.zeros((2, n), dtype).at[0, :dec.n1].set(dec.E1).at[1, dec.n1:].set(dec.E2)
 
 
 def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: str, fault_kind: str,
@@ -304,8 +357,12 @@ def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: 
     plant.update(B=jnp.asarray(pl["B"], dtype).reshape(n, -1), D=jnp.asarray(pl["D"], dtype).reshape(n, -1),
                  coeffs=pl["coeffs"])
     dec_t, sch, des = dec.astype(dtype), SCHEMES[scheme], params["design"]
+    sch.check_law(des.law)
     held = None
-    if sch.implicit_for(des.law):  # J for each distinct step length of the grid
+    if sch.imex is not None:  # the directions Ē and the sliding gains m = FC̄Ē of the two injections
+        E = injection_directions(dec_t, des)
+        held = dict(E=E, m=_sliding_gains(des, dec_t, E))
+    elif sch.implicit_for(des.law):  # J for each distinct step length of the grid
         gains = [held_injection_gain(dec_t, des, sch.tableau, h) for h in grid.step_lengths(params["dt"])]
         held = dict(J=jnp.stack([g["J"] for g in gains]), E=gains[0]["E"])
     disc = None if discretisation is None else DISCRETISATIONS[discretisation]
@@ -313,7 +370,7 @@ def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: 
     return Model(dec=dec_t, coeffs={k: jnp.asarray(v, dtype) for k, v in coeffs.items()}, plant=plant,
                  disturbance=signals.disturbance_terms(params["disturbance"]), held=held, system=system,
                  scheme=sch, fault_kind=fault_kind, noise_kind=noise_kind, metrics=metrics, t_final=t_final,
-                 grid=grid, discretisation=disc, sampled_const=const)
+                 grid=grid, discretisation=disc, sampled_const=const, one=params["dt"] / params["dt"])
 
 
 def initial_state(model: Model, params, dtype, max_delay: int = 0) -> State:

@@ -48,3 +48,45 @@ def materialize(tree, one):
         return a / one.astype(a.dtype) if jnp.issubdtype(a.dtype, jnp.inexact) else a
 
     return jax.tree.map(leaf, tree)
+
+
+# The primitives XLA:CPU recomputes in every consumer (it counts them as cheap; each costs several ns
+# per element in float64, far more than the arithmetic around it).
+TRANSCENDENTAL = frozenset({"sin", "cos", "tan", "tanh", "exp", "exp2", "expm1", "log", "log1p", "atan2", "pow",
+                            "sqrt", "rsqrt", "cbrt", "asin", "acos", "atan", "sinh", "cosh", "asinh", "acosh",
+                            "atanh", "logistic", "erf"})
+
+
+def once(fn, one):
+    """`fn` with the result of every transcendental op in it (a plant's sin x, a fault's sin u, a
+    law's tanh) computed once (`materialize`), wherever it is used: `fn` is traced to a jaxpr and
+    evaluated op by op, nested `jit`s inlined. The same function, value and gradient."""
+    from jax.extend import core
+
+    def run(jaxpr, consts, args):
+        env = {}
+        read = lambda v: v.val if isinstance(v, core.Literal) else env[v]  # noqa: E731
+        env.update(zip(jaxpr.constvars, consts))
+        env.update(zip(jaxpr.invars, args))
+        for eqn in jaxpr.eqns:
+            ins = [read(v) for v in eqn.invars]
+            if eqn.primitive.name in ("jit", "pjit"):
+                inner = eqn.params["jaxpr"]
+                outs = run(inner.jaxpr, inner.consts, ins)
+            else:
+                with eqn.ctx.manager:
+                    outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
+                if not eqn.primitive.multiple_results:
+                    outs = [outs]
+                if eqn.primitive.name in TRANSCENDENTAL:
+                    outs = [materialize(o, one) for o in outs]
+            env.update(zip(eqn.outvars, outs))
+        return [read(v) for v in jaxpr.outvars]
+
+    def wrapped(*args):
+        flat, tree = jax.tree.flatten(args)
+        closed, out_shape = jax.make_jaxpr(lambda *a: fn(*jax.tree.unflatten(tree, a)), return_shape=True)(*flat)
+        outs = run(closed.jaxpr, closed.consts, flat)
+        return jax.tree.unflatten(jax.tree.structure(out_shape), outs)
+
+    return wrapped

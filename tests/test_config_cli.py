@@ -42,7 +42,7 @@ def test_paper_defaults_fill_a_minimal_file(tmp_path):
     ("solver.dt=-1e-3", "must be > 0"),
     ("observer.delta3=0", "'observer.delta3' = 0.0 must be > 0"),
     ("observer.delta4=-0.1", "'observer.delta4' = -0.1 must be > 0"),
-    ("solver.scheme=\"leapfrog\"", "is not one of 'semi_implicit', 'rk4', 'heun', 'euler'"),
+    ("solver.scheme=\"leapfrog\"", "is not one of 'semi_implicit', 'imex3', 'rk4', 'heun', 'euler'"),
     ("plant.x0=[1, 2]", None),  # caught when the system is built (n = 3)
 ])
 def test_bad_values_are_named(override, message):

@@ -1,0 +1,51 @@
+"""The implicit–explicit scheme `imex3` (schemes.ARS443): the pair's order conditions, its order on
+the reconstruction of Example 6.1 against the semi-implicit scheme's, and the laws it refuses."""
+import jax
+import numpy as np
+import pytest
+
+from smojax import INJECTIONS, SCHEMES, ConfigError, Experiment, load_config
+from smojax.cli import main
+from smojax.schemes import ARS443
+
+EX61 = "experiments/paper/ex61_fault1.toml"
+
+
+def test_ars443_is_a_third_order_l_stable_pair():
+    E, I = ARS443.matrices()
+    c, bE, bI = np.asarray(ARS443.c), E[-1], I[-1]
+    for b in (bE, bI):  # the eight conditions of order 3 of an additive pair with one c
+        assert b.sum() == pytest.approx(1) and b @ c == pytest.approx(1 / 2) and b @ c**2 == pytest.approx(1 / 3)
+        assert b @ E @ c == pytest.approx(1 / 6) and b @ I @ c == pytest.approx(1 / 6)
+    for z in (-1e3, -1e6):  # R(z) = 1 + z bᵀ(I − zA)⁻¹𝟙 of the implicit part → 0: the boundary layer is damped
+        R = 1 + z * bI @ np.linalg.solve(np.eye(len(c)) - z * I, np.ones(len(c)))
+        assert abs(R) < 3 / abs(z)
+    plant = SCHEMES["imex3"].tableau  # the plant's explicit tableau: stages 1…4, weights the last row
+    assert plant.b == ARS443.a_explicit[-1] and SCHEMES["imex3"].stability_limit(INJECTIONS["smooth"]) is None
+
+
+def _rms(scheme, dt, law="smooth"):
+    e = Experiment(load_config(EX61, {"solver.t_final": 8.0, "metrics.t_end": 8.0, "solver.dt": dt,
+                                      "solver.scheme": scheme, "observer.injection": law}))
+    return float(jax.jit(e.simulator())(e.base_params())[0]["rms_error"])
+
+
+def test_imex3_reconstructs_at_a_tenfold_step_where_the_held_injection_does_not():
+    """Measured over [4, 8] s: imex3 is 4.95 % off its dt = 1e-3 value at dt = 1e-2 and 0.85 % at
+    5e-3 (ratio 5.9, order 2.5); semi_implicit is 43 % and 18 % off its dt = 1e-4 value (ratio 2.4),
+    whose injection held over the step makes the sliding motion first order. Both references agree
+    within 0.1 %."""
+    ref = _rms("imex3", 1e-3)
+    errs = [abs(_rms("imex3", dt) / ref - 1) for dt in (1e-2, 5e-3)]
+    assert errs[0] < 0.07 and errs[1] < 0.012 and errs[0] / errs[1] > 4, errs
+    semi = abs(_rms("semi_implicit", 5e-3) / ref - 1)
+    assert semi > 10 * errs[1], (semi, errs)
+
+
+@pytest.mark.parametrize("law", ["super_twisting", "discontinuous_lpf"])
+def test_a_law_with_a_state_is_refused(tmp_path, capsys, law):
+    with pytest.raises(ConfigError, match="no internal state"):
+        load_config(EX61, {"solver.scheme": "imex3", "observer.injection": law})
+    assert main(["run", EX61, "--set", 'solver.scheme="imex3"', "--set", f'observer.injection="{law}"',
+                 "--out", str(tmp_path / "r")]) == 2
+    assert "use solver.scheme = \"semi_implicit\"" in capsys.readouterr().err and not (tmp_path / "r").exists()
