@@ -435,7 +435,7 @@ def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, 
         past = r > L
         msg = (f"{int(past.sum())} of {n} grid points are past the "
                + (f"stability limit dt·ρ₁m₁/δ₃ = {L:g} of the `{_stepper(meta)}` scheme"
-                  if lim is not None else f"RK4 stability limit {L:g} (not binding: the scheme is semi-implicit)"))
+                  if lim is not None else f"RK4 stability limit {L:g} (not binding: the scheme solves the injections implicitly)"))
         if past.any() and (~past).any():
             msg += (f"; median chatter_tv there {fmt(summary.loc[past, 'chatter_tv_p50'].median())} /s against "
                     f"{fmt(summary.loc[~past, 'chatter_tv_p50'].median())} /s inside")
