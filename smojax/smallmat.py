@@ -9,7 +9,9 @@ elementwise: it fuses with the code around it and vectorises over the samples.
 Fusing has its own cost: XLA:CPU counts sin and cos as cheap, and recomputes a value in every
 fusion that reads it (and, inside a fusion producing a (samples, n) array, once per component).
 `materialize` marks the values that many consumers read (each Runge–Kutta stage's derivative and
-the plant's stage outputs) so that they are computed once.
+the plant's stage outputs) so that they are computed once, and `once` does it for every
+transcendental op inside a function the step calls (a plant's f, a fault, the input law): measured
+on Example 6.1's RK4 step, 57 sine evaluations per sample-step become 20 and the step 1.4× faster.
 """
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 from smojax import Experiment, load_config, signals
 from smojax import simulate as sim
 from smojax.engine import ChunkRunner
-from smojax.smallmat import MAX_EXPANDED, materialize, matvec
+from smojax.smallmat import MAX_EXPANDED, materialize, matvec, once
 from smojax.study import parse_study
 
 EX61 = "experiments/paper/ex61_fault1.toml"
@@ -28,6 +28,25 @@ def test_disturbance_terms_give_the_same_d_with_per_sample_phase_and_frequency()
     assert_allclose(np.asarray(got), want, atol=1e-12)
     raw = jax.vmap(lambda q: signals.disturbance(q, jnp.asarray(ts[3])))(p)  # the raw leaves still work
     assert_allclose(np.asarray(raw), want[:, 3], atol=1e-12)
+
+
+def test_once_is_the_same_function_with_each_transcendental_materialised():
+    """Value and gradient unchanged, batched too; one division by the traced 1 after each
+    transcendental op, also inside a nested jit (here tanh), and none elsewhere."""
+    def f(x, p):
+        s = jnp.sin(x[0])
+        return jnp.stack([p["a"] * s, jax.jit(jnp.tanh)(x[1]) + s * x[2]])
+
+    p, one = {"a": jnp.float64(0.5)}, jnp.float64(1.0)
+    x = jnp.asarray([0.3, -1.2, 2.0])
+    g = once(f, one)
+    assert_allclose(np.asarray(g(x, p)), np.asarray(f(x, p)), rtol=0, atol=0)
+    assert_allclose(np.asarray(jax.jacfwd(g)(x, p)), np.asarray(jax.jacfwd(f)(x, p)), rtol=1e-15)
+    assert_allclose(np.asarray(jax.grad(lambda x: g(x, p).sum())(x)), np.asarray(jax.grad(lambda x: f(x, p).sum())(x)))
+    xs = jnp.stack([x, 2 * x])
+    assert_allclose(np.asarray(jax.vmap(g, in_axes=(0, None))(xs, p)), np.asarray(jax.vmap(f, in_axes=(0, None))(xs, p)))
+    eqns = jax.make_jaxpr(g)(x, p).jaxpr.eqns
+    assert [e.primitive.name for e in eqns].count("div") == 2 and not any(e.primitive.name == "jit" for e in eqns)
 
 
 @pytest.mark.parametrize("shape", [(3, 3), (2, 3), (1, 1), (4, 2), (2, MAX_EXPANDED + 1), (3, 0)])
