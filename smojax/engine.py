@@ -17,10 +17,23 @@ import numpy as np
 
 from . import distributed
 
+
+
+def _has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return " avx512f" in f.read()
+    except OSError:
+        return False
+
+
 # XLA:CPU options of a chunk's program. YNNPACK fusion hands elementwise parts of the step to a
 # library as whole-array operations, one pass over memory each, where XLA's own loop fusion does
-# them in one pass; turning it off gave the scanned step of Example 6.1 1.4–2× the throughput.
-CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+# them in one pass; turning it off gave the scanned step of Example 6.1 1.4–2× the throughput. The
+# step is elementwise over the samples: on a CPU with AVX-512, 512-bit vectors gave it 1.17–1.19×
+# (XLA prefers 256 bits by default), with the same numbers (the lanes are independent samples).
+CPU_COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": "",
+                        **({"xla_cpu_prefer_vector_width": 512} if _has_avx512() else {})}
 
 
 def _compile(lowered, devices):
