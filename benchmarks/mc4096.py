@@ -24,9 +24,10 @@ Measured:
 0. check: smojax rk4 and the NumPy RK4 on identical samples (their rms_error must agree to
    round-off), and the draws of smojax's study against the ones handed to NumPy and diffrax.
 1. throughput (sample-steps/s), the same 2400 steps at dt = 1e-4 for every scheme and
-   implementation, the fault's onset moved to 1/6 of that horizon so that the fault is evaluated
-   in the same 5/6 of the steps as in the 12 s workload. From it: float32 speedup, the
-   semi-implicit and imex3 per-step costs over rk4's, and the ratio against the faster NumPy.
+   implementation (the median of 3 runs of each, interleaved), the fault's onset moved to 1/6 of
+   that horizon so that the fault is evaluated in the same 5/6 of the steps as in the 12 s workload.
+   From it: float32 speedup, the semi-implicit and imex3 per-step costs over rk4's, and the ratio
+   against the faster NumPy.
 2. time-to-accuracy: the time to MC-4096's median rms_error within 10 % of the converged one.
    Converged: smojax semi_implicit at dt = 1e-4 on the first 64 samples (12 s). Each method's
    accuracy is judged on those 64 samples, against the converged median of the same samples: the
@@ -76,13 +77,13 @@ DRAW_KEYS = tuple(RANDOM)  # the order of the columns of the draws: a₀, a₁ f
 FULL = dict(n=4096, t_acc=12.0, t_eval=4.0, t_end=12.0, thr_dt=1e-4, thr_steps=2400, check_n=64, check_dt=1e-4,
             check_t=2.5, ref_n=64, ref_dt=1e-4, semi_dts=(5e-3, 3e-3, 2e-3, 1e-3, 5e-4),
             imex_dts=(1.5e-2, 1.2e-2, 1e-2, 8e-3, 6e-3, 4e-3),
-            rk4_dts=(1.8e-4, 1.5e-4, 1e-4), diffrax_n=64, diffrax_timing_n=256,
+            rk4_dts=(1.8e-4, 1.5e-4, 1e-4), diffrax_n=64, diffrax_timing_n=256, thr_repeats=3,
             rtols={"Kvaerno5": (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-5), "Tsit5": (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)})
 # a smoke test: W = [3, 4] s keeps the fault's onset at 2 s (a spike of f̂_a − f_a as short as the
 # boundary layer's 67 µs, which no affordable dt resolves) out of the window
 QUICK = dict(n=256, t_acc=4.0, t_eval=3.0, t_end=4.0, thr_dt=1e-4, thr_steps=300, check_n=16, check_dt=1.5e-4,
              check_t=2.2, ref_n=16, ref_dt=1e-4, semi_dts=(3e-3, 1e-3), imex_dts=(1e-2, 5e-3), rk4_dts=(1.5e-4,),
-             diffrax_n=4, diffrax_timing_n=8,
+             diffrax_n=4, diffrax_timing_n=8, thr_repeats=1,
              rtols={"Kvaerno5": (1e-2, 1e-3), "Tsit5": (1e-4, 1e-6)})
 ATOL_RATIO = 1e-2
 SMOJAX_SCHEMES = ("rk4", "semi_implicit", "imex3")
@@ -362,14 +363,23 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
     hdt, hs = S["thr_dt"], S["thr_steps"]
     th = hdt * hs
     thr_kw = dict(dt=hdt, t_final=th, t_eval=th / 2, t_end=th, t0=th / 6, n=n)
-    print(f"1. throughput: {hs} steps at dt = {hdt:g}, fault from {th / 6:g} s, {n} samples", file=sys.stderr)
-    thr = {}
-    for scheme in SMOJAX_SCHEMES:
-        for dtype in ("float64", "float32"):
-            thr[f"smojax_{scheme}_{dtype}"] = smo(f"smojax {scheme} {dtype}", scheme=scheme, dtype=dtype, **thr_kw)
-    thr["numpy_1proc"] = npy("numpy rk4, 1 process", **thr_kw)
+    R = S["thr_repeats"]
+    print(f"1. throughput: {hs} steps at dt = {hdt:g}, fault from {th / 6:g} s, {n} samples; each configuration "
+          f"{R}×, the configurations interleaved, the median run kept", file=sys.stderr)
+    configs = {f"smojax_{scheme}_{dtype}": (smo, f"smojax {scheme} {dtype}", dict(scheme=scheme, dtype=dtype))
+               for scheme in SMOJAX_SCHEMES for dtype in ("float64", "float32")}
+    configs["numpy_1proc"] = (npy, "numpy rk4, 1 process", {})
     if nprocs > 1:
-        thr[f"numpy_{nprocs}proc"] = npy(f"numpy rk4, {nprocs} processes", procs=nprocs, **thr_kw)
+        configs[f"numpy_{nprocs}proc"] = (npy, f"numpy rk4, {nprocs} processes", dict(procs=nprocs))
+    runs = {k: [] for k in configs}
+    for _ in range(R):  # interleaved, so that a load on the machine slows every configuration alike
+        for k, (fn, label, kw) in configs.items():
+            runs[k].append(fn(label, **kw, **thr_kw))
+    thr = {}
+    for k, rs in runs.items():
+        rates = sorted(r["sample_steps_per_s"] for r in rs)
+        thr[k] = dict(min(rs, key=lambda r: abs(r["sample_steps_per_s"] - rates[len(rates) // 2])),
+                      runs_sample_steps_per_s=rates)
     np_best = max((v for k, v in thr.items() if k.startswith("numpy")), key=lambda r: r["sample_steps_per_s"])
 
     # 2. time-to-accuracy
@@ -465,10 +475,10 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
 
     print(f"\nMC-{n}, Example 6.1 fault 1, noise-free ({cores} CPU cores; smojax on {len(r64['devices'])} devices)")
     print(f"\nthroughput, {hs} steps at dt = {hdt:g}")
-    print(f"{'implementation':36s} {'sample-steps/s':>15s} {'vs numpy':>9s} {'peak MB':>8s}")
+    print(f"{'implementation':36s} {'sample-steps/s':>15s} {'vs numpy':>9s} {'peak MB':>8s}  {'runs (sorted)'}")
     for k, v in thr.items():
         print(f"{k:36s} {v['sample_steps_per_s']:15.3e} {v['sample_steps_per_s'] / np_best['sample_steps_per_s']:8.2f}× "
-              f"{v['peak_rss_mb']:8.0f}")
+              f"{v['peak_rss_mb']:8.0f}  " + ", ".join(f"{x:.3e}" for x in v["runs_sample_steps_per_s"]))
     print(f"\ntime to the converged median rms_error within {100 * TOL:.0f} % ({conv:.4g}: smojax semi_implicit, "
           f"dt = {S['ref_dt']:g}, first {rn} samples), {n} samples, {T:g} s")
     print(f"{'implementation':36s} {'setting':>12s} {'seconds':>10s} {'off by':>7s} {'peak MB':>8s}  how")
