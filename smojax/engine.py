@@ -18,7 +18,6 @@ import numpy as np
 from . import distributed
 
 
-
 def _has_avx512() -> bool:
     try:
         with open("/proc/cpuinfo") as f:

@@ -250,7 +250,7 @@ def _imex_advance(model: Model, params, state: State, k, t, dt, v_end):
         if not last:
             st = stages[i]
             Fs.append(materialize(observer_rhs(des, dec, _fbar(model, t + ark.c[i] * dt, zi, st.u), zi, st.v, st.u,
-                                               0.0, 0.0), dt / dt))
+                                               0.0, 0.0), model.one))
     s1, s2 = sigmas(des, dec, state.zhat, stages[0].v)
     w1 = sum(b * w[0] for b, w in zip(AI[-1][1:], ws[1:]) if b)
     fa_mean = sum(b * st.fault for b, st in zip(AE[-1], stages) if b)
@@ -335,13 +335,12 @@ def held_injection_gain(dec: Decoupled, des, tableau: ButcherTableau, dt) -> dic
         rhs = lambda ts, z, i: (observer_rhs(des, dec, f0, z, v0, u0, w1, w2), None)  # noqa: E731
         return rk_step(tableau, rhs, zero, z0, dt)[0]
 
-    return dict(J=jnp.stack([column(*wi) for wi in w]), E=injection_directions(dec, des, dtype))
+    return dict(J=jnp.stack([column(*wi) for wi in w]), E=injection_directions(dec, dtype))
 
 
-def injection_directions(dec: Decoupled, des, dtype=None):
+def injection_directions(dec: Decoupled, dtype=None):
     """Ē = (Ē₁; Ē₂), (2, n): the directions in which w₁ and w₂ enter ż (4.2)–(4.3)."""
-    n = dec.T.shape[0]
-    dtype = dtype or dec.T.dtype
+    n, dtype = dec.T.shape[0], dtype or dec.T.dtype
     return jnp.zeros((2, n), dtype).at[0, :dec.n1].set(dec.E1).at[1, dec.n1:].set(dec.E2)
 
 
@@ -360,7 +359,7 @@ def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: 
     sch.check_law(des.law)
     held = None
     if sch.imex is not None:  # the directions Ē and the sliding gains m = FC̄Ē of the two injections
-        E = injection_directions(dec_t, des)
+        E = injection_directions(dec_t)
         held = dict(E=E, m=_sliding_gains(des, dec_t, E))
     elif sch.implicit_for(des.law):  # J for each distinct step length of the grid
         gains = [held_injection_gain(dec_t, des, sch.tableau, h) for h in grid.step_lengths(params["dt"])]
