@@ -10,7 +10,7 @@ another load on the machine disturbs less than the wall time. One chunk of N sam
 (scheme × dtype), each timed R times, the configurations interleaved so that a machine shared with
 other work slows them alike; the best and the median run are reported.
 
-    .venv/bin/python benchmarks/step_profile.py                       # 4096 × 1000, rk4 and semi, f64 and f32
+    .venv/bin/python benchmarks/step_profile.py                       # 4096 × 1000, rk4, semi, imex3; f64, f32
     .venv/bin/python benchmarks/step_profile.py --hlo                 # and op counts of the compiled step
     .venv/bin/python benchmarks/step_profile.py --schemes rk4 --dtypes float32 --dump-hlo /tmp/hlo
 
@@ -212,7 +212,7 @@ def main(argv=None) -> dict:
     ap.add_argument("-n", "--samples", type=int, default=4096)
     ap.add_argument("-s", "--steps", type=int, default=1000)
     ap.add_argument("-r", "--repeats", type=int, default=3)
-    ap.add_argument("--schemes", nargs="+", default=["rk4", "semi_implicit"])
+    ap.add_argument("--schemes", nargs="+", default=["rk4", "semi_implicit", "imex3"])
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
     ap.add_argument("--shared-phase", action="store_true", help="every sample the config's phases")
     ap.add_argument("--noise", action="store_true", help=f"uniform noise ±{NOISE:g} on y, {1 / SENSOR:g} Hz sensor")
