@@ -1,5 +1,7 @@
 """The implicit–explicit scheme `imex3` (schemes.ARS443): the pair's order conditions, its order on
-the reconstruction of Example 6.1 against the semi-implicit scheme's, and the laws it refuses."""
+the reconstruction of Example 6.1 against the semi-implicit scheme's, its gradient, and the laws it refuses."""
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -49,3 +51,19 @@ def test_a_law_with_a_state_is_refused(tmp_path, capsys, law):
     assert main(["run", EX61, "--set", 'solver.scheme="imex3"', "--set", f'observer.injection="{law}"',
                  "--out", str(tmp_path / "r")]) == 2
     assert "use solver.scheme = \"semi_implicit\"" in capsys.readouterr().err and not (tmp_path / "r").exists()
+
+
+def test_gradient_through_the_implicit_stages_matches_central_differences():
+    """`smojax tune` differentiates through every stage's closed-form root (measured: 0.0793225440088
+    against 0.0793225440131 by central differences of ±1e-5)."""
+
+    e = Experiment(load_config(EX61, {"solver.scheme": "imex3", "solver.dt": 5e-3, "solver.t_final": 6.0,
+                                      "metrics.t_end": 6.0}))
+    sim, p = e.simulator(), e.base_params()
+
+    def rms(d3):
+        return sim(dict(p, design=dataclasses.replace(p["design"], delta3=d3)))[0]["rms_error"]
+
+    g = float(jax.jit(jax.grad(rms))(np.float64(0.01)))
+    fd = float((jax.jit(rms)(0.01 + 1e-5) - jax.jit(rms)(0.01 - 1e-5)) / 2e-5)
+    assert g == pytest.approx(fd, rel=1e-6) and g > 0
