@@ -1,5 +1,6 @@
 """The implicit–explicit scheme `imex3` (schemes.ARS443): the pair's order conditions, its order on
-the reconstruction of Example 6.1 against the semi-implicit scheme's, its gradient, and the laws it refuses."""
+the reconstruction of Example 6.1 against the semi-implicit scheme's, its gradient, and the laws it
+refuses."""
 import dataclasses
 
 import jax
