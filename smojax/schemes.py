@@ -17,8 +17,9 @@ tableau's limit applies again. Holding w over the step makes the sliding motion 
 tableau of an implicit–explicit Runge–Kutta pair, the injections Ē·w by its diagonally implicit one,
 each implicit stage's σ solved by the law's implicit form (Ascher, Ruuth and Spiteri, "Implicit–
 explicit Runge–Kutta methods for time-dependent partial differential equations", Appl. Numer. Math.
-25, 1997: the (4,4,3) pair). Third order in dt for the sliding motion too, L-stable in the boundary
-layer, and the plant by the explicit tableau of the same pair.
+25, 1997: the (4,4,3) pair). Third order by its tableaux (the reconstruction's rms_error on
+Example 6.1 converges as dt^2.5, not dt¹), L-stable in the boundary layer, and the plant by the
+explicit tableau of the same pair.
 """
 from __future__ import annotations
 
