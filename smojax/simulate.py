@@ -241,12 +241,13 @@ def _imex_advance(model: Model, params, state: State, k, t, dt, v_end):
             if a:
                 zi = zi + (dt * a) * (w[0] * E[0] + w[1] * E[1])
         last = i == ark.stages - 1
+        w = None  # stage 0 is explicit in both parts
         if i:
             h = dt * AI[i][i]
             r = sigmas(des, dec, zi, v_end(x1) if last else stages[i].v)
-            w = tuple(law.implicit(r[j], h * m[j], g[j], (), dt)[0] for j in (0, 1))
+            w = tuple(law.implicit(r[j], h * m[j], g[j], (), h)[0] for j in (0, 1))
             zi = zi + h * (w[0] * E[0] + w[1] * E[1])
-        ws.append(w if i else None)
+        ws.append(w)
         if not last:
             st = stages[i]
             Fs.append(materialize(observer_rhs(des, dec, _fbar(model, t + ark.c[i] * dt, zi, st.u), zi, st.v, st.u,
