@@ -38,6 +38,7 @@ NOISE, SENSOR = 1e-3, 1e-3  # --noise: uniform ±1e-3 on y from a 1 kHz sensor
 # same trajectory (XLA's sin is slower on larger arguments, so a step's cost depends a little on where
 # in the run it is); --dt semi_implicit=3e-3 gives the step the semi-implicit scheme converges at.
 DT = {"rk4": 1e-4, "semi_implicit": 1e-4, "imex3": 1e-4}
+BATCHING = {"soa": "smojax.soa", "jax": "jax"}  # the module whose `vmap` batches a sample's function
 
 
 def overrides(scheme: str, dt: float, steps: int, n: int, shared_phase: bool, noise: bool) -> dict:
@@ -174,7 +175,9 @@ def _option(text: str):
     return k, True if low == "true" else False if low == "false" else int(v) if v.lstrip("-").isdigit() else v
 
 
-def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None):
+def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None, batching="soa"):
+    import importlib
+
     import numpy as np
 
     from smojax.config import load
@@ -190,7 +193,7 @@ def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None):
     import jax.numpy as jnp
 
     sim = exp.simulator(n_steps=steps, dtype=jnp.float64 if dtype == "float64" else jnp.float32)
-    runner = ChunkRunner(sim, study.sample, base, batch=n, dtype=jdt)
+    runner = ChunkRunner(sim, study.sample, base, batch=n, dtype=jdt, batching=importlib.import_module(BATCHING[batching]).vmap)
     if xla:  # ChunkRunner.compile with these compiler options added to (or replacing) its own
         import jax
 
@@ -221,6 +224,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--dt", nargs="*", default=[], metavar="SCHEME=DT", help="another step for a scheme")
     ap.add_argument("--xla", nargs="*", default=[], metavar="OPTION=VALUE",
                     help="XLA compiler options, e.g. xla_cpu_enable_fast_math=true")
+    ap.add_argument("--batching", nargs="+", default=["soa"], choices=sorted(BATCHING),
+                    help="soa: smojax.soa.vmap (what studies run); jax: jax.vmap, the states interleaved")
     ap.add_argument("--hlo", action="store_true", help="op counts of each compiled step")
     ap.add_argument("--dump-hlo", type=Path, default=None, help="write each optimised HLO text here")
     a = ap.parse_args(argv)
@@ -236,10 +241,11 @@ def main(argv=None) -> dict:
     runners, compile_s = {}, {}
     for scheme in a.schemes:
         for dtype in a.dtypes:
-            r = build(scheme, dtype, a.samples, a.steps, a.shared_phase, a.noise,
-                      dict(_option(o) for o in a.xla), dict(_setting(o) for o in a.set))
-            runners[scheme, dtype] = r
-            compile_s[scheme, dtype] = r.compile_seconds
+            for how in a.batching:
+                r = build(scheme, dtype, a.samples, a.steps, a.shared_phase, a.noise,
+                          dict(_option(o) for o in a.xla), dict(_setting(o) for o in a.set), how)
+                runners[scheme, dtype, how] = r
+                compile_s[scheme, dtype, how] = r.compile_seconds
     idx = np.arange(a.samples)
     times = {k: [] for k in runners}
     cpu = {k: [] for k in runners}
@@ -257,28 +263,29 @@ def main(argv=None) -> dict:
     print(f"Example 6.1, {a.samples} samples × {a.steps} steps, {len(jax.devices())} CPU devices, "
           f"{'shared' if a.shared_phase else 'random per-sample'} disturbance phases, "
           f"{'noise' if a.noise else 'noise-free'}")
-    print(f"{'scheme':<14} {'dtype':<8} {'dt':>7} {'best':>11} {'median':>11} {'per cpu-s':>11}  "
+    print(f"{'scheme':<14} {'dtype':<8} {'batching':<8} {'dt':>7} {'best':>11} {'median':>11} {'per cpu-s':>11}  "
           "(sample-steps/s)  compile s")
-    for (scheme, dtype), ts in times.items():
+    for key, ts in times.items():
+        scheme, dtype, how = key
         work = a.samples * a.steps
         best, med = work / min(ts), work / statistics.median(ts)
-        per_cpu = work / min(cpu[scheme, dtype])
-        row = dict(scheme=scheme, dtype=dtype, dt=DT[scheme], best=best, median=med, per_cpu_second=per_cpu,
-                   seconds=ts, cpu_seconds=cpu[scheme, dtype], compile_s=compile_s[scheme, dtype])
-        print(f"{scheme:<14} {dtype:<8} {DT[scheme]:>7g} {best:>11.3e} {med:>11.3e} {per_cpu:>11.3e}  "
-              f"{'':16} {compile_s[scheme, dtype]:8.2f}")
+        per_cpu = work / min(cpu[key])
+        row = dict(scheme=scheme, dtype=dtype, batching=how, dt=DT[scheme], best=best, median=med,
+                   per_cpu_second=per_cpu, seconds=ts, cpu_seconds=cpu[key], compile_s=compile_s[key])
+        print(f"{scheme:<14} {dtype:<8} {how:<8} {DT[scheme]:>7g} {best:>11.3e} {med:>11.3e} {per_cpu:>11.3e}  "
+              f"{'':16} {compile_s[key]:8.2f}")
         if a.hlo or a.dump_hlo:
-            text = runners[scheme, dtype]._compiled.as_text()
+            text = runners[key]._compiled.as_text()
             if a.dump_hlo:
                 a.dump_hlo.mkdir(parents=True, exist_ok=True)
-                (a.dump_hlo / f"{scheme}_{dtype}.hlo.txt").write_text(text)
+                (a.dump_hlo / f"{scheme}_{dtype}_{how}.hlo.txt").write_text(text)
             row["step_ops"] = step_ops(text, a.samples // len(jax.devices()))
             ops = row["step_ops"]
             print("    one step: " + ", ".join(f"{k} {v}" for k, v in ops.items() if v and not isinstance(v, dict)))
             print("    per sample: " + ", ".join(f"{k} {v:g}" for k, v in ops["per_sample"].items()))
             print("    by line: " + ", ".join(f"{k} {v:g}" for k, v in ops["by_line"].items() if v >= 0.5))
-        out["runs"][f"{scheme}/{dtype}"] = row
-    get = lambda s, d: out["runs"].get(f"{s}/{d}", {}).get("best")  # noqa: E731
+        out["runs"][f"{scheme}/{dtype}" + ("" if how == a.batching[0] else f"/{how}")] = row
+    get = lambda s, d: out["runs"].get(f"{s}/{d}", {}).get("best")  # noqa: E731  (the first batching)
     if get("rk4", "float64") and get("rk4", "float32"):
         out["float32_speedup"] = get("rk4", "float32") / get("rk4", "float64")
     for d in a.dtypes:

@@ -1,4 +1,4 @@
-"""Vectorised chunk runner: `jit(vmap(simulate))` over a fixed batch of sample indices, sharded over devices.
+"""Vectorised chunk runner: `jit(soa.vmap(simulate))` over a fixed batch of sample indices, sharded over devices.
 
 The compiled program takes the chunk's global sample indices (integers, sharded over the devices) and
 the shared params of one sample (replicated); each sample's varied leaves and noise key are drawn
@@ -15,7 +15,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from . import distributed
+from . import distributed, soa
 
 
 def _has_avx512() -> bool:
@@ -61,10 +61,12 @@ class ChunkRunner:
     simulate: `params -> (metrics, trace)` of one sample (`Experiment.simulator()`).
     sample:   `(i, shared) -> (columns, params)`, traceable (`Study.sample`).
     shared:   one sample's full params dict (`Experiment.base_params()`), cast to `dtype`.
+    batching: how one sample's function is batched: `soa.vmap` (one (samples,) array per element of
+              every small per-sample array), or `jax.vmap` (the same numbers to round-off).
     """
 
     def __init__(self, simulate: Callable, sample: Callable, shared: dict, batch: int, devices=None,
-                 dtype=np.float64):
+                 dtype=np.float64, batching: Callable = soa.vmap):
         self.devices = list(devices if devices is not None else jax.devices())
         # A float32 study is traced with x64 off, so that every default dtype inside the simulation
         # (zeros, PRNG draws, Python scalars) is 32-bit too; its sample index is then int32.
@@ -81,7 +83,7 @@ class ChunkRunner:
             cols, params = sample(i, s)
             return simulate(params)[0], cols
 
-        self._fn = jax.jit(jax.vmap(one, in_axes=(0, None)), in_shardings=(self.sharded, self.replicated),
+        self._fn = jax.jit(batching(one, in_axes=(0, None)), in_shardings=(self.sharded, self.replicated),
                            out_shardings=self.sharded)
         self._compiled = None
         self.compile_seconds = None
