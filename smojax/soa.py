@@ -39,7 +39,7 @@ from . import fastmath
 MAX_ELEMENTS = 16  # a batched value of more elements stays one (samples, *shape) array
 
 ELEMENTWISE = frozenset({
-    "add", "sub", "mul", "div", "rem", "pow", "max", "min", "neg", "sign", "floor", "ceil", "round",
+    "add", "add_any", "sub", "mul", "div", "rem", "pow", "max", "min", "neg", "sign", "floor", "ceil", "round",
     "is_finite", "exp", "exp2", "log", "log1p", "expm1", "tanh", "logistic", "sin", "cos", "tan", "asin",
     "acos", "atan", "atan2", "sinh", "cosh", "asinh", "acosh", "atanh", "sqrt", "rsqrt", "cbrt", "abs",
     "integer_pow", "square", "eq", "ne", "lt", "le", "gt", "ge", "and", "or", "not", "xor", "select_n",
