@@ -12,7 +12,7 @@ it, so there is no converged value to reach.
     python benchmarks/mc4096.py --quick    # 256 samples, 4 s horizon, 4 samples for diffrax: a smoke test
 
 Implementations, each measurement in a fresh subprocess (its peak RSS from getrusage is its own):
-* smojax `run_sweep` (jit(vmap) chunks over every device), rk4, semi_implicit and imex3, float64 and
+* smojax `run_sweep` (jit(soa.vmap) chunks over every device), rk4, semi_implicit and imex3, float64 and
   float32;
 * NumPy written by a performance-aware engineer (benchmarks/ex61_soa.py: structure of arrays,
   expanded 3×3 products, sin/cos(ωt) shared by all samples with per-sample phases through the
@@ -23,8 +23,8 @@ Implementations, each measurement in a fresh subprocess (its peak RSS from getru
 Measured:
 0. check: smojax rk4 and the NumPy RK4 on identical samples (their rms_error must agree to
    round-off), and the draws of smojax's study against the ones handed to NumPy and diffrax.
-1. throughput (sample-steps/s), the same 2400 steps at dt = 1e-4 for every scheme and
-   implementation (the median of 3 runs of each, interleaved), the fault's onset moved to 1/6 of
+1. throughput (sample-steps/s), the same 4800 steps at dt = 1e-4 for every scheme and
+   implementation (the median of 5 runs of each, interleaved), the fault's onset moved to 1/6 of
    that horizon so that the fault is evaluated in the same 5/6 of the steps as in the 12 s workload.
    From it: float32 speedup, the semi-implicit and imex3 per-step costs over rk4's, and the ratio
    against the faster NumPy.
@@ -34,7 +34,9 @@ Measured:
    largest semi-implicit, imex3 and rk4 dt that pass (rk4 is unstable above dt ≈ 1.9e-4 here), the
    loosest diffrax rtol that passes on its first 64 samples (atol = rtol/100).
    Then
-   - smojax: compile + run of MC-4096 at that dt, measured (float64 and float32);
+   - smojax: compile + run of MC-4096 at that dt, measured (float64 and float32), as a first run
+     and run again with its compiled program loaded from the compilation cache the first one
+     filled (`smojax.engine.use_compilation_cache`; the *_warm_cache figures);
    - NumPy: its RK4 at the rk4 dt found (its rms_error equals smojax rk4's, step 0), the per-step
      time measured in 1. times the step count: extrapolated, printed as such;
    - diffrax: compile + run at that rtol on its first 256 samples, the run scaled linearly to 4096:
@@ -74,10 +76,10 @@ RANDOM = {
 }
 DRAW_KEYS = tuple(RANDOM)  # the order of the columns of the draws: a₀, a₁ factors, φ₀, φ₁
 
-FULL = dict(n=4096, t_acc=12.0, t_eval=4.0, t_end=12.0, thr_dt=1e-4, thr_steps=2400, check_n=64, check_dt=1e-4,
+FULL = dict(n=4096, t_acc=12.0, t_eval=4.0, t_end=12.0, thr_dt=1e-4, thr_steps=4800, check_n=64, check_dt=1e-4,
             check_t=2.5, ref_n=64, ref_dt=1e-4, semi_dts=(5e-3, 3e-3, 2e-3, 1e-3, 5e-4),
             imex_dts=(1.5e-2, 1.2e-2, 1e-2, 8e-3, 6e-3, 4e-3),
-            rk4_dts=(1.8e-4, 1.5e-4, 1e-4), diffrax_n=64, diffrax_timing_n=256, thr_repeats=3,
+            rk4_dts=(1.8e-4, 1.5e-4, 1e-4), diffrax_n=64, diffrax_timing_n=256, thr_repeats=5,
             rtols={"Kvaerno5": (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-5), "Tsit5": (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)})
 # a smoke test: W = [3, 4] s keeps the fault's onset at 2 s (a spike of f̂_a − f_a as short as the
 # boundary layer's 67 µs, which no affordable dt resolves) out of the window
@@ -126,6 +128,9 @@ def smojax_worker(s: dict) -> dict:
     import jax
 
     from smojax.config import load
+    from smojax.engine import use_compilation_cache
+
+    use_compilation_cache(s.get("xla_cache", "off"))  # a first run (cold) unless a cache folder is given
 
     t_start = time.perf_counter()
     cfg = load(BASE, study_overrides(s))
@@ -409,12 +414,16 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
         if sdt is None:
             continue
         for dtype in ("float64", "float32"):
-            r = smo(f"smojax {scheme} dt={sdt:g} {dtype}", scheme=scheme, dt=sdt, dtype=dtype, n=n, dump=True)
-            err = rel_err(r["rms"][:rn], ref_rms)
-            tta[f"smojax_{scheme}_{dtype}"] = dict(
-                seconds=r["compile_s"] + r["run_s"], run_s=r["run_s"], compile_s=r["compile_s"], dt=sdt,
-                rel_err=err, accurate=err <= TOL and r["diverged"] == 0, how="measured", peak_rss_mb=r["peak_rss_mb"],
-                median_rms_all=r["median_rms"])
+            # the first run fills a fresh compilation cache, a second run of the study loads from it
+            cache = str(tmp / f"xla_{scheme}_{dtype}")
+            for run, how in (("", "measured"), ("_warm_cache", "measured, its program loaded from the cache")):
+                r = smo(f"smojax {scheme} dt={sdt:g} {dtype}{run}", scheme=scheme, dt=sdt, dtype=dtype, n=n,
+                        dump=True, xla_cache=cache)
+                err = rel_err(r["rms"][:rn], ref_rms)
+                tta[f"smojax_{scheme}_{dtype}{run}"] = dict(
+                    seconds=r["compile_s"] + r["run_s"], run_s=r["run_s"], compile_s=r["compile_s"], dt=sdt,
+                    rel_err=err, accurate=err <= TOL and r["diverged"] == 0, how=how, peak_rss_mb=r["peak_rss_mb"],
+                    median_rms_all=r["median_rms"])
     if rk4_dt is not None:
         steps = int(math.ceil(T / rk4_dt - 1e-9))
         for key, src in (("smojax_rk4_float64", thr["smojax_rk4_float64"]), ("numpy_soa", np_best)):
@@ -459,11 +468,12 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
                 + ("" if ok else f"; NOT within {100 * TOL:.0f} % at the tightest rtol tried: a lower bound"))
 
     # the table
-    def best(prefix):
-        c = [(k, v) for k, v in tta.items() if k.startswith(prefix) and v["accurate"]]
+    def best(prefix, warm=False):
+        c = [(k, v) for k, v in tta.items() if k.startswith(prefix) and v["accurate"] and k.endswith("_warm_cache") == warm]
         return min(c, key=lambda kv: kv[1]["seconds"]) if c else (None, None)
 
-    sj_key, sj = best("smojax")
+    sj_key, sj = best("smojax")  # a first run, compiling
+    sw_key, sw = best("smojax", warm=True)  # a run again, its program from the compilation cache
     np_key, npb = best("numpy")
     dx_key, dx = best("diffrax")
     if dx is None:  # none reached the accuracy: the cheapest lower bound, flagged
@@ -481,11 +491,11 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
               f"{v['peak_rss_mb']:8.0f}  " + ", ".join(f"{x:.3e}" for x in v["runs_sample_steps_per_s"]))
     print(f"\ntime to the converged median rms_error within {100 * TOL:.0f} % ({conv:.4g}: smojax semi_implicit, "
           f"dt = {S['ref_dt']:g}, first {rn} samples), {n} samples, {T:g} s")
-    print(f"{'implementation':36s} {'setting':>12s} {'seconds':>10s} {'off by':>7s} {'peak MB':>8s}  how")
+    print(f"{'implementation':40s} {'setting':>12s} {'seconds':>10s} {'off by':>7s} {'peak MB':>8s}  how")
     for k, v in tta.items():
         setting = f"dt={v['dt']:g}" if "dt" in v else f"rtol={v['rtol']:g}"
         off = "     –" if v["rel_err"] is None else f"{100 * v['rel_err']:6.1f}%"
-        print(f"{k:36s} {setting:>12s} {v['seconds']:10.1f} {off:>7s} {v['peak_rss_mb']:8.0f}  "
+        print(f"{k:40s} {setting:>12s} {v['seconds']:10.1f} {off:>7s} {v['peak_rss_mb']:8.0f}  "
               f"{v['how']}{'' if v['accurate'] else ' (not accurate)'}")
     print("scans (median rms, % off): " + "; ".join(
         name + " " + ", ".join(f"dt={k:g}: {v['median_rms']:.4g} ({100 * v['rel_err']:.1f} %)" for k, v in sc.items())
@@ -515,6 +525,10 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
         # the same without compilation (diffrax's and smojax's), for targets stated in run time
         time_to_accuracy_ratio_vs_numpy_soa_run_only=ratio(npb and npb["run_s"], sj and sj["run_s"]),
         time_to_accuracy_ratio_vs_diffrax_run_only=ratio(dx and dx["run_s"], sj and sj["run_s"]),
+        # a study run again: its compiled program loaded from the cache (`engine.use_compilation_cache`)
+        time_to_accuracy_ratio_vs_numpy_soa_warm_cache=ratio(npb and npb["seconds"], sw and sw["seconds"]),
+        time_to_accuracy_ratio_vs_diffrax_warm_cache=ratio(dx and dx["seconds"], sw and sw["seconds"]),
+        smojax_time_to_accuracy_warm_cache_s=sw and sw["seconds"], smojax_best_warm_cache=sw_key,
         diffrax_reached_accuracy=bool(dx and dx["accurate"]),
         float32_speedup=ratio(r32["sample_steps_per_s"], r64["sample_steps_per_s"]),
         float32_speedup_semi_implicit=ratio(s32["sample_steps_per_s"], s64["sample_steps_per_s"]),

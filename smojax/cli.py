@@ -2,7 +2,7 @@
 
 Arguments, the config file and its keys are checked before JAX is imported (`smojax.config` looks
 the registries' names up last), so a mistyped key is refused at once; every command then turns on
-float64 (`_x64`). An error in the input or the output folder is one line `error: …` saying what to
+float64 (`_jax_setup`). An error in the input or the output folder is one line `error: …` saying what to
 do, exit code 2, with nothing written.
 """
 from __future__ import annotations
@@ -28,11 +28,15 @@ def _load(args) -> dict:
     return load(args.config, args.set)
 
 
-def _x64() -> None:
-    """The CLI computes in float64 (studies may ask for float32); after the config is checked."""
+def _jax_setup() -> None:
+    """The CLI computes in float64 (studies may ask for float32) and keeps its compiled programs
+    (`engine.use_compilation_cache`); after the config is checked."""
     import jax
 
+    from .engine import use_compilation_cache
+
     jax.config.update("jax_enable_x64", True)
+    use_compilation_cache()
 
 
 def program() -> str:
@@ -54,7 +58,7 @@ def cmd_run(args) -> int:
     cfg = _load(args)
     out = _out(args, cfg)
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
-    _x64()
+    _jax_setup()
     from .run import run
 
     _admissible(cfg, args.force)
@@ -84,7 +88,7 @@ def _metrics_line(m: dict) -> str:
 def cmd_sweep(args) -> int:
     cfg = _load(args)  # before JAX: a config error costs nothing
     out = _out(args, cfg)
-    _x64()
+    _jax_setup()
     from . import distributed
     from .compare import is_comparison, run_compare
     from .sweep import run_sweep, use_cpu_devices
@@ -182,7 +186,7 @@ def worker_argv(sub_parser, args, drop: Sequence[str] = ()) -> list[str]:
 
 def cmd_design(args) -> int:
     cfg = _load(args)
-    _x64()
+    _jax_setup()
     from .design_report import design_command
 
     return design_command(cfg, config=args.config, out=args.out)
@@ -192,7 +196,7 @@ def cmd_tune(args) -> int:
 
     cfg = _load(args)
     out = _out(args, cfg)
-    _x64()
+    _jax_setup()
     from .tune import toml_block, tune
 
     _admissible(cfg, args.force)
@@ -211,7 +215,7 @@ def cmd_report(args) -> int:
     read_folder(args.dir)  # not a results folder: refused before anything is imported or drawn
     if args.chatter_limit is not None and not args.chatter_limit > 0:
         raise ConfigError(f"--chatter-limit {args.chatter_limit}: must be a number > 0 (chatter_tv per second)")
-    _x64()
+    _jax_setup()
     from .report import make_report
 
     path = make_report(Path(args.dir), chatter_limit=args.chatter_limit)
