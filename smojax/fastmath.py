@@ -1,4 +1,4 @@
-"""sin and cos of a (samples,) array as vectorisable polynomials, for the scanned step on XLA:CPU.
+"""sin and cos as vectorisable polynomials, for the scanned step on XLA:CPU (`smallmat.once` uses them).
 
 XLA:CPU's sin costs about 9.5 ns per float64 element (4.7 ns float32) on the 2-core AVX-512 machine
 this was measured on, ten times the few dozen multiply-adds that compute it: one RK4 step of
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
@@ -48,19 +47,21 @@ def _horner(z, coeffs):
 
 
 def _kernel(x, shift: int):
-    """sin x (shift 0) or cos x = sin(x + π/2) (shift 1): reduction by π/2, polynomial, quadrant."""
+    """sin x (shift 0) or cos x = sin(x + π/2) (shift 1): reduction by π/2, polynomial, quadrant.
+    Written in `lax` primitives, so that `smallmat.once` sees no nested `jit`."""
     dt = np.dtype(x.dtype)
-    k = jnp.round(x * (2 / math.pi))
+    k = lax.round(x * dt.type(2 / math.pi), lax.RoundingMethod.TO_NEAREST_EVEN)
     r = x
     for p in PIO2[dt]:
-        r = r - k * p
-    r = jnp.clip(r, -0.8, 0.8)  # |r| ≤ π/4 but where x's ulp is of the order of π (any value is exact there)
+        r = r - k * dt.type(p)
+    # |r| ≤ π/4 but where x's ulp is of the order of π (any value is exact there)
+    r = lax.clamp(dt.type(-0.8), r, dt.type(0.8))
     z = r * r
-    s = r + r * z * _horner(z, SIN[dt])
-    c = 1 - 0.5 * z + z * z * _horner(z, COS[dt])
-    k = k + shift
-    q = k - 4 * jnp.floor(k * 0.25)  # k mod 4, exact in floating point
-    return jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
+    s = r + r * z * _horner(z, [dt.type(c) for c in SIN[dt]])
+    c = 1 - dt.type(0.5) * z + z * z * _horner(z, [dt.type(c) for c in COS[dt]])
+    k = k + shift if shift else k
+    q = k - 4 * lax.floor(k * dt.type(0.25))  # k mod 4, exact in floating point
+    return lax.select(q == 0, s, lax.select(q == 1, c, lax.select(q == 2, -s, -c)))
 
 
 def sin(x):

@@ -12,11 +12,15 @@ fusion that reads it (and, inside a fusion producing a (samples, n) array, once 
 the plant's stage outputs) so that they are computed once, and `once` does it for every
 transcendental op inside a function the step calls (a plant's f, a fault, the input law): measured
 on Example 6.1's RK4 step, 57 sine evaluations per sample-step become 20 and the step 1.4× faster.
+`once` also computes those sines and cosines by polynomial (`fastmath`), which is what XLA:CPU's
+own sin costs ten times over: the step 2.9× faster again.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from . import fastmath
 
 MAX_EXPANDED = 16  # contractions over more columns stay dots
 
@@ -59,10 +63,14 @@ TRANSCENDENTAL = frozenset({"sin", "cos", "tan", "tanh", "exp", "exp2", "expm1",
                             "atanh", "logistic", "erf"})
 
 
+POLYNOMIAL = {"sin": fastmath.sin, "cos": fastmath.cos}  # XLA:CPU's cost 10×: by polynomial
+
+
 def once(fn, one):
     """`fn` with the result of every transcendental op in it (a plant's sin x, a fault's sin u, a
-    law's tanh) computed once (`materialize`), wherever it is used: `fn` is traced to a jaxpr and
-    evaluated op by op, nested `jit`s inlined. The same function, value and gradient."""
+    law's tanh) computed once (`materialize`), wherever it is used, and its sines and cosines by
+    `fastmath`'s polynomials: `fn` is traced to a jaxpr and evaluated op by op, nested `jit`s
+    inlined. The same function, value (to an ulp of each sine) and gradient."""
     from jax.extend import core
 
     def run(jaxpr, consts, args):
@@ -76,8 +84,12 @@ def once(fn, one):
                 inner = eqn.params["jaxpr"]
                 outs = run(inner.jaxpr, inner.consts, ins)
             else:
+                params = eqn.primitive.get_bind_params(eqn.params)
                 with eqn.ctx.manager:
-                    outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
+                    if eqn.primitive.name in POLYNOMIAL and params.get("accuracy") is None:
+                        outs = POLYNOMIAL[eqn.primitive.name](*ins)
+                    else:
+                        outs = eqn.primitive.bind(*ins, **params)
                 if not eqn.primitive.multiple_results:
                     outs = [outs]
                 if eqn.primitive.name in TRANSCENDENTAL:

@@ -34,8 +34,6 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
-from . import fastmath
-
 MAX_ELEMENTS = 16  # a batched value of more elements stays one (samples, *shape) array
 
 ELEMENTWISE = frozenset({
@@ -45,7 +43,6 @@ ELEMENTWISE = frozenset({
     "integer_pow", "square", "eq", "ne", "lt", "le", "gt", "ge", "and", "or", "not", "xor", "select_n",
     "convert_element_type", "nextafter", "erf", "erfc", "erf_inv", "copy", "copy_p", "clamp",
     "reduce_precision", "shift_left", "shift_right_logical", "shift_right_arithmetic", "stop_gradient"})
-FAST = {"sin": fastmath.sin, "cos": fastmath.cos}  # a (samples,) array's sine by polynomial (`fastmath`)
 REDUCTIONS = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
               "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or}
 INLINED = {"pjit": "jaxpr", "jit": "jaxpr", "closed_call": "call_jaxpr", "core_call": "call_jaxpr",
@@ -165,8 +162,6 @@ def _elementwise(eqn, ins, B):
                 continue
         if all(_concrete(e) for e in els):
             out[idx] = np.asarray(eqn.primitive.bind(*[jnp.asarray(e) for e in els], **params))
-        elif name in FAST and jnp.ndim(els[0]) == 1 and params.get("accuracy") is None:
-            out[idx] = FAST[name](els[0])
         else:
             out[idx] = eqn.primitive.bind(*_lanes(els, B), **params)
     return [_wrap(out, out_aval, B)]

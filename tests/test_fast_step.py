@@ -120,30 +120,27 @@ def test_float32_chunk_program_is_32_bit_throughout():
 
 
 def test_a_second_run_loads_its_compiled_program_from_the_cache(tmp_path):
-    """Two CLI sweeps of the same study with SMOJAX_XLA_CACHE set: the first writes the chunk
-    program to the folder, the second loads it (no new entry) and gives the same table."""
+    """Two CLI runs of the same config with SMOJAX_XLA_CACHE set: the first writes its program to the
+    folder, the second loads it (no new entry) and gives the same metrics."""
+    import json
     import os
     import subprocess
     import sys
 
-    import pandas as pd
-
     cache = tmp_path / "xla"
     env = dict(os.environ, SMOJAX_XLA_CACHE=str(cache))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    over = [a for kv in ("solver.t_final=0.5", "metrics.t_eval=0.1", "metrics.t_end=0.5", "sweep.n_per_point=8")
-            for a in ("--set", kv)]
-    outs = []
+    over = [a for kv in ("solver.t_final=0.5", "metrics.t_eval=0.1", "metrics.t_end=0.5") for a in ("--set", kv)]
+    metrics = []
     for run in ("first", "second"):
         out = tmp_path / run
-        r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", "experiments/sweeps/ex61_million.toml",
-                            "--out", str(out), *over], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                           text=True, timeout=300)
+        r = subprocess.run([sys.executable, "-m", "smojax.cli", "run", EX61, "--out", str(out), *over],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=300)
         assert r.returncode == 0, r.stdout[-3000:]
-        outs.append(pd.read_parquet(out / "samples.parquet"))
+        metrics.append(json.loads((out / "metrics.json").read_text()))
         entries = sorted(p.name for p in cache.glob("*-cache"))
         if run == "first":
             first = entries
             assert first, "nothing was written to the cache"
     assert entries == first  # the second run compiled nothing new
-    pd.testing.assert_frame_equal(outs[0], outs[1])
+    assert metrics[0] == metrics[1]
