@@ -24,7 +24,8 @@ Measured:
 0. check: smojax rk4 and the NumPy RK4 on identical samples (their rms_error must agree to
    round-off), and the draws of smojax's study against the ones handed to NumPy and diffrax.
 1. throughput (sample-steps/s), the same 4800 steps at dt = 1e-4 for every scheme and
-   implementation (the median of 5 runs of each, interleaved), the fault's onset moved to 1/6 of
+   implementation (the best of 5 runs of each, interleaved: another load on the machine only ever
+   slows a run down, so the fastest run is the closest to the program's own cost), the fault's onset moved to 1/6 of
    that horizon so that the fault is evaluated in the same 5/6 of the steps as in the 12 s workload.
    From it: float32 speedup, the semi-implicit and imex3 per-step costs over rk4's, and the ratio
    against the faster NumPy.
@@ -370,7 +371,7 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
     thr_kw = dict(dt=hdt, t_final=th, t_eval=th / 2, t_end=th, t0=th / 6, n=n)
     R = S["thr_repeats"]
     print(f"1. throughput: {hs} steps at dt = {hdt:g}, fault from {th / 6:g} s, {n} samples; each configuration "
-          f"{R}×, the configurations interleaved, the median run kept", file=sys.stderr)
+          f"{R}×, the configurations interleaved, the fastest run kept", file=sys.stderr)
     configs = {f"smojax_{scheme}_{dtype}": (smo, f"smojax {scheme} {dtype}", dict(scheme=scheme, dtype=dtype))
                for scheme in SMOJAX_SCHEMES for dtype in ("float64", "float32")}
     configs["numpy_1proc"] = (npy, "numpy rk4, 1 process", {})
@@ -383,8 +384,8 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
     thr = {}
     for k, rs in runs.items():
         rates = sorted(r["sample_steps_per_s"] for r in rs)
-        thr[k] = dict(min(rs, key=lambda r: abs(r["sample_steps_per_s"] - rates[len(rates) // 2])),
-                      runs_sample_steps_per_s=rates)
+        thr[k] = dict(max(rs, key=lambda r: r["sample_steps_per_s"]), runs_sample_steps_per_s=rates,
+                      median_sample_steps_per_s=rates[len(rates) // 2])
     np_best = max((v for k, v in thr.items() if k.startswith("numpy")), key=lambda r: r["sample_steps_per_s"])
 
     # 2. time-to-accuracy

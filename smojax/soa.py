@@ -5,7 +5,8 @@ interleaved (XLA's row-major layout), so each component read inside the scanned 
 XLA:CPU's fusions of such arrays recompute their operands once per component. A performance-aware
 author of a Monte Carlo loop keeps one contiguous (samples,) array per state component instead
 (structure of arrays): measured on Example 6.1's plant (benchmarks/layout.py) that is 1.6× the
-throughput. `vmap` here gives any per-sample function that layout: the function is traced to a
+throughput, and on its whole scanned step (benchmarks/step_profile.py --batching soa jax) 1.14×
+for RK4 in float64 and 1.7× in float32 (1.02–1.1× for the semi-implicit and imex3 steps). `vmap` here gives any per-sample function that layout: the function is traced to a
 jaxpr for one sample and evaluated op by op, each value in one of three forms:
 
 * plain:   an ordinary array without a sample axis (the value is the same for every sample);
@@ -71,7 +72,8 @@ def _batched(v) -> bool:
 
 
 def _concrete(x) -> bool:
-    return isinstance(x, (np.ndarray, np.generic)) or (isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer))
+    """A value known while tracing (a constant of the jaxpr, a literal, a NumPy element)."""
+    return not isinstance(x, jax.core.Tracer)
 
 
 def _small(aval) -> bool:
@@ -90,7 +92,7 @@ def _objects(v, aval):
             out[idx] = v.a[(slice(None),) + idx]
         return out
     out = np.empty(shape, object)
-    known = not isinstance(v, jax.core.Tracer)
+    known = _concrete(v)
     arr = np.asarray(v, aval.dtype) if known else v
     for idx in np.ndindex(*shape):
         out[idx] = np.asarray(arr[idx]) if known else arr[idx]

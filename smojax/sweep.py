@@ -1,7 +1,7 @@
 """`smojax sweep`: a Monte-Carlo study, chunked, resumable, reproducible.
 
 The study (`smojax.study`) maps a global sample index to its parameters; the engine
-(`smojax.engine`) runs a chunk of samples as one compiled `jit(vmap(simulate))`. A chunk is a
+(`smojax.engine`) runs a chunk of samples as one compiled `jit(soa.vmap(simulate))`. A chunk is a
 function of its global sample indices only — `compute_chunk(c)` covers samples
 [c·chunk_size, (c+1)·chunk_size) — so chunks can be computed in any order, by any process, on any
 number of devices, and give the same rows.
