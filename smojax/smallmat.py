@@ -63,6 +63,19 @@ TRANSCENDENTAL = frozenset({"sin", "cos", "tan", "tanh", "exp", "exp2", "expm1",
                             "atanh", "logistic", "erf"})
 
 
+def evaluate(jaxpr, consts, args, apply):
+    """Evaluate `jaxpr` op by op: `apply(eqn, input values) -> output values` for each equation (a
+    jaxpr interpreter, as `once` and `soa.vmap` are)."""
+    from jax.extend import core
+
+    env = dict(zip(jaxpr.constvars, consts))
+    env.update(zip(jaxpr.invars, args))
+    read = lambda v: v.val if isinstance(v, core.Literal) else env[v]  # noqa: E731
+    for eqn in jaxpr.eqns:
+        env.update(zip(eqn.outvars, apply(eqn, [read(v) for v in eqn.invars])))
+    return [read(v) for v in jaxpr.outvars]
+
+
 POLYNOMIAL = {"sin": fastmath.sin, "cos": fastmath.cos}  # XLA:CPU's cost 10×: by polynomial
 
 
@@ -71,36 +84,23 @@ def once(fn, one):
     law's tanh) computed once (`materialize`), wherever it is used, and its sines and cosines by
     `fastmath`'s polynomials: `fn` is traced to a jaxpr and evaluated op by op, nested `jit`s
     inlined. The same function, value (to an ulp of each sine) and gradient."""
-    from jax.extend import core
-
-    def run(jaxpr, consts, args):
-        env = {}
-        read = lambda v: v.val if isinstance(v, core.Literal) else env[v]  # noqa: E731
-        env.update(zip(jaxpr.constvars, consts))
-        env.update(zip(jaxpr.invars, args))
-        for eqn in jaxpr.eqns:
-            ins = [read(v) for v in eqn.invars]
-            if eqn.primitive.name in ("jit", "pjit"):
-                inner = eqn.params["jaxpr"]
-                outs = run(inner.jaxpr, inner.consts, ins)
+    def apply(eqn, ins):
+        if eqn.primitive.name in ("jit", "pjit"):
+            inner = eqn.params["jaxpr"]
+            return evaluate(inner.jaxpr, inner.consts, ins, apply)
+        params = eqn.primitive.get_bind_params(eqn.params)
+        with eqn.ctx.manager:
+            if eqn.primitive.name in POLYNOMIAL and params.get("accuracy") is None:
+                outs = POLYNOMIAL[eqn.primitive.name](*ins)
             else:
-                params = eqn.primitive.get_bind_params(eqn.params)
-                with eqn.ctx.manager:
-                    if eqn.primitive.name in POLYNOMIAL and params.get("accuracy") is None:
-                        outs = POLYNOMIAL[eqn.primitive.name](*ins)
-                    else:
-                        outs = eqn.primitive.bind(*ins, **params)
-                if not eqn.primitive.multiple_results:
-                    outs = [outs]
-                if eqn.primitive.name in TRANSCENDENTAL:
-                    outs = [materialize(o, one) for o in outs]
-            env.update(zip(eqn.outvars, outs))
-        return [read(v) for v in jaxpr.outvars]
+                outs = eqn.primitive.bind(*ins, **params)
+        outs = outs if eqn.primitive.multiple_results else [outs]
+        return [materialize(o, one) for o in outs] if eqn.primitive.name in TRANSCENDENTAL else outs
 
     def wrapped(*args):
         flat, tree = jax.tree.flatten(args)
         closed, out_shape = jax.make_jaxpr(lambda *a: fn(*jax.tree.unflatten(tree, a)), return_shape=True)(*flat)
-        outs = run(closed.jaxpr, closed.consts, flat)
+        outs = evaluate(closed.jaxpr, closed.consts, flat, apply)
         return jax.tree.unflatten(jax.tree.structure(out_shape), outs)
 
     return wrapped

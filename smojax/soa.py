@@ -35,6 +35,8 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
+from .smallmat import evaluate
+
 MAX_ELEMENTS = 16  # a batched value of more elements stays one (samples, *shape) array
 
 ELEMENTWISE = frozenset({
@@ -337,29 +339,22 @@ RULES = {**{n: _elementwise for n in ELEMENTWISE}, **{n: _reduction for n in RED
 
 
 def _eval(jaxpr, consts, args, B):
-    env = {}
-    read = lambda v: v.val if isinstance(v, core.Literal) else env[v]  # noqa: E731
-    env.update(zip(jaxpr.constvars, consts))
-    env.update(zip(jaxpr.invars, args))
-    for eqn in jaxpr.eqns:
-        ins = [read(v) for v in eqn.invars]
+    def apply(eqn, ins):
         name = eqn.primitive.name
         with eqn.ctx.manager:
             if not any(_batched(v) for v in ins):
                 outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
-                outs = outs if eqn.primitive.multiple_results else [outs]
-            elif name in INLINED:
+                return outs if eqn.primitive.multiple_results else [outs]
+            if name in INLINED:
                 inner = eqn.params[INLINED[name]]
                 if isinstance(inner, core.ClosedJaxpr):
-                    outs = _eval(inner.jaxpr, inner.consts, ins, B)
-                else:
-                    outs = _eval(inner, (), ins, B)
-            else:
-                rule = RULES.get(name)
-                small = name == "scan" or all(_small(v.aval) for v in eqn.invars + eqn.outvars)
-                outs = rule(eqn, ins, B) if rule is not None and small else _fallback(eqn, ins, B)
-        env.update(zip(eqn.outvars, outs))
-    return [read(v) for v in jaxpr.outvars]
+                    return _eval(inner.jaxpr, inner.consts, ins, B)
+                return _eval(inner, (), ins, B)
+            rule = RULES.get(name)
+            small = name == "scan" or all(_small(v.aval) for v in eqn.invars + eqn.outvars)
+            return rule(eqn, ins, B) if rule is not None and small else _fallback(eqn, ins, B)
+
+    return evaluate(jaxpr, consts, args, apply)
 
 
 def vmap(fn, in_axes=0):
