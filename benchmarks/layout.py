@@ -4,8 +4,9 @@ smojax writes the physics for one sample and batches it with `vmap`, so a per-sa
 states becomes a (samples, n) array with the states interleaved. A performance-aware NumPy or JAX
 author writes one (samples,) array per state instead. This probe times RK4 of Example 6.1's plant
 (6.1)–(6.2), u = d = f_a = 0, both ways and with the batch axis last (`vmap(in_axes=1)`), and
-batched by `smojax.soa.vmap` (what studies run: the per-sample code, the structure-of-arrays
-layout, sin by `smojax.fastmath`), 4096 samples × 2000 steps on one device, best of 3:
+batched by `smojax.soa.vmap` (what studies run: the per-sample code in the structure-of-arrays
+layout), 4096 samples × 2000 steps on one device, best of 3. Measured on 2 cores: 7.5e6, 6.5e6,
+1.46e7 and 1.66e7 sample-steps/s (soa.vmap also leaves out A's zero entries):
 
     .venv/bin/python benchmarks/layout.py
 """
