@@ -119,28 +119,27 @@ def test_float32_chunk_program_is_32_bit_throughout():
         assert "f64" not in text, f"{scheme}: a float64 value in the float32 program"
 
 
-def test_a_second_run_loads_its_compiled_program_from_the_cache(tmp_path):
-    """Two CLI runs of the same config with SMOJAX_XLA_CACHE set: the first writes its program to the
-    folder, the second loads it (no new entry) and gives the same metrics."""
-    import json
+def test_a_second_run_loads_its_compiled_programs_from_the_cache(tmp_path):
+    """Two CLI calls with SMOJAX_XLA_CACHE set (`smojax design`, whose programs are small: every
+    compiled program kept): the first writes its programs to the folder, the second loads them (no
+    new entry) and writes the same report."""
     import os
     import subprocess
     import sys
 
     cache = tmp_path / "xla"
-    env = dict(os.environ, SMOJAX_XLA_CACHE=str(cache))
+    env = dict(os.environ, SMOJAX_XLA_CACHE=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    over = [a for kv in ("solver.t_final=0.5", "metrics.t_eval=0.1", "metrics.t_end=0.5") for a in ("--set", kv)]
-    metrics = []
+    reports = []
     for run in ("first", "second"):
         out = tmp_path / run
-        r = subprocess.run([sys.executable, "-m", "smojax.cli", "run", EX61, "--out", str(out), *over],
-                           env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=300)
+        r = subprocess.run([sys.executable, "-m", "smojax.cli", "design", EX61, "--out", str(out)], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=300)
         assert r.returncode == 0, r.stdout[-3000:]
-        metrics.append(json.loads((out / "metrics.json").read_text()))
+        reports.append((out / "design.json").read_text())
         entries = sorted(p.name for p in cache.glob("*-cache"))
         if run == "first":
             first = entries
             assert first, "nothing was written to the cache"
-    assert entries == first  # the second run compiled nothing new
-    assert metrics[0] == metrics[1]
+    assert entries == first  # the second call compiled nothing new
+    assert reports[0] == reports[1]

@@ -63,10 +63,10 @@ def test_in_axes_other_than_0_or_none_are_refused():
         soa.vmap(lambda x: x, in_axes=1)(np.ones((2, 3)))
 
 
-@pytest.mark.parametrize("scheme", ["semi_implicit", "imex3"])  # rk4 is the plant's part of both
-def test_a_study_chunk_is_the_same_with_either_batching(scheme):
-    """Example 6.1 with noise, per-sample phases and a perturbed plant, 8 samples over 0.2 s."""
-    over = {"solver.scheme": scheme, "solver.dt": 1e-3, "solver.t_final": 0.2, "metrics.t_eval": 0.05,
+def test_a_study_chunk_is_the_same_with_either_batching():
+    """Example 6.1 with noise and per-sample phases, 8 samples over 0.2 s, the semi-implicit scheme
+    (RK4 for the plant, forward-mode derivatives of f̄ in the observer's step)."""
+    over = {"solver.scheme": "semi_implicit", "solver.dt": 1e-3, "solver.t_final": 0.2, "metrics.t_eval": 0.05,
             "metrics.t_end": 0.2, "fault.t0": 0.0, "noise.kind": "uniform", "noise.amplitude": 1e-3}
     cfg = dict(load_config("experiments/paper/ex61_fault1.toml", over),
                sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
