@@ -5,8 +5,8 @@ interleaved (XLA's row-major layout), so each component read inside the scanned 
 XLA:CPU's fusions of such arrays recompute their operands once per component. A performance-aware
 author of a Monte Carlo loop keeps one contiguous (samples,) array per state component instead
 (structure of arrays): measured on Example 6.1's plant (benchmarks/layout.py) that is 1.6× the
-throughput, and on its whole scanned step (benchmarks/step_profile.py --batching soa jax) 1.14×
-for RK4 in float64 and 1.7× in float32 (1.02–1.1× for the semi-implicit and imex3 steps). `vmap` here gives any per-sample function that layout: the function is traced to a
+throughput, and on its whole scanned step (benchmarks/step_profile.py --batching soa jax, best of
+11) 1.23× for RK4 in float64 and 1.53× in float32 (1.03–1.52× for the semi-implicit and imex3 steps). `vmap` here gives any per-sample function that layout: the function is traced to a
 jaxpr for one sample and evaluated op by op, each value in one of three forms:
 
 * plain:   an ordinary array without a sample axis (the value is the same for every sample);
