@@ -55,10 +55,10 @@ INLINED = {"pjit": "jaxpr", "jit": "jaxpr", "closed_call": "call_jaxpr", "core_c
 
 class Soa:
     """A small batched value: `el`, an object array of the per-sample shape, of (samples,) or 0-d arrays."""
-    __slots__ = ("el", "dtype")
+    __slots__ = ("el",)
 
-    def __init__(self, el, dtype):
-        self.el, self.dtype = el, np.dtype(dtype)
+    def __init__(self, el):
+        self.el = el
 
 
 class Stacked:
@@ -123,8 +123,8 @@ def _stack(v, aval, B):
 def _wrap(el, aval, B):
     """Elements of an op's result as a `Soa`, or `Stacked` where the result is large."""
     if _small(aval):
-        return Soa(el, aval.dtype)
-    return Stacked(_stack(Soa(el, aval.dtype), aval, B))
+        return Soa(el)
+    return Stacked(_stack(Soa(el), aval, B))
 
 
 # ------------------------------------------------------------------ rules on elements
@@ -132,21 +132,16 @@ def _wrap(el, aval, B):
 def _fold(prim, a, b, dtype):
     """x·0 = 0, x·1 = x, x + 0 = x, x − 0 = x for a known constant 0 or 1 (as a hand-written loop drops
     the term; exact for finite x): None where nothing folds."""
-    ca = _concrete(a) and np.ndim(a) == 0
-    cb = _concrete(b) and np.ndim(b) == 0
+    known = lambda c, v: _concrete(c) and np.ndim(c) == 0 and c == v  # noqa: E731
     if prim == "mul":
         for c, x in ((a, b), (b, a)):
-            if _concrete(c) and np.ndim(c) == 0:
-                if c == 0 and not (_concrete(x) and not np.isfinite(x)):
-                    return np.zeros((), dtype)
-                if c == 1:
-                    return x
-    elif prim == "add":
-        if ca and a == 0:
-            return b
-        if cb and b == 0:
-            return a
-    elif prim == "sub" and cb and b == 0:
+            if known(c, 0) and not (_concrete(x) and not np.isfinite(x)):
+                return np.zeros((), dtype)
+            if known(c, 1):
+                return x
+    elif prim == "add" and (known(a, 0) or known(b, 0)):
+        return b if known(a, 0) else a
+    elif prim == "sub" and known(b, 0):
         return a
     return None
 
@@ -300,7 +295,7 @@ def _unpack(leaves, aval, batched):
         el = np.empty(aval.shape, object)
         for idx in np.ndindex(*aval.shape):
             el[idx] = next(leaves)
-        return Soa(el, aval.dtype)
+        return Soa(el)
     return Stacked(next(leaves))
 
 
