@@ -110,9 +110,11 @@ def _lanes(els, B):
 
 
 def _stack(v, aval, B):
-    """A batched value as one (B, *shape) array."""
+    """A value as one (B, *shape) array (a plain one repeated for every sample)."""
     if isinstance(v, Stacked):
         return v.a
+    if not isinstance(v, Soa):
+        return jnp.broadcast_to(v, (B,) + aval.shape)
     els = [jnp.asarray(e, aval.dtype) for e in _objects(v, aval).ravel()]
     els = [e if e.ndim == 1 else jnp.broadcast_to(e, (B,)) for e in els]
     if not els:
@@ -284,7 +286,7 @@ def _pack(v, aval, batched, B):
     if _small(aval):
         els = _objects(v, aval).ravel()
         return [jnp.broadcast_to(jnp.asarray(e, aval.dtype), (B,)) for e in els]
-    return [_stack(v, aval, B) if _batched(v) else jnp.broadcast_to(v, (B,) + aval.shape)]
+    return [_stack(v, aval, B)]
 
 
 def _unpack(leaves, aval, batched):
@@ -319,8 +321,7 @@ def _scan(eqn, ins, B):
         xv = [Stacked(xi) if b else xi for xi, b in zip(x, xs_b)]
         outs = _eval(body.jaxpr, body.consts, list(consts) + c + xv, B)
         c_out = [leaf for v, a, b in zip(outs[:ncar], c_avals, carry_b) for leaf in _pack(v, a, b, B)]
-        ys = [_stack(v, a, B) if _batched(v) else (jnp.broadcast_to(v, (B,) + a.shape) if b else v)
-              for v, a, b in zip(outs[ncar:], y_avals, ys_b)]
+        ys = [_stack(v, a, B) if b else v for v, a, b in zip(outs[ncar:], y_avals, ys_b)]
         return c_out, ys
 
     carry, ys = lax.scan(f, init_flat, xs_flat, length=p["length"], reverse=p["reverse"], unroll=p["unroll"])
@@ -368,19 +369,13 @@ def vmap(fn, in_axes=0):
         B = next(jnp.shape(x)[0] for x, k in zip(leaves, kinds) if k)
         one = [jax.ShapeDtypeStruct(jnp.shape(x)[1:] if k else jnp.shape(x), jnp.result_type(x))
                for x, k in zip(leaves, kinds)]
-        trees = [jax.tree.structure(a) for a in args]
-
-        def per_sample(*flat):
-            it, out = iter(flat), []
-            for t in trees:
-                out.append(jax.tree.unflatten(t, [next(it) for _ in range(t.num_leaves)]))
-            return fn(*out)
-
+        tree = jax.tree.structure(args)
+        per_sample = lambda *flat: fn(*jax.tree.unflatten(tree, flat))  # noqa: E731
         closed, out_shape = jax.make_jaxpr(per_sample, return_shape=True)(*one)
         ins = [Stacked(x) if k else x for x, k in zip(leaves, kinds)]
         outs = _eval(closed.jaxpr, closed.consts, ins, B)
         avals = [v.aval for v in closed.jaxpr.outvars]
-        res = [_stack(v, a, B) if _batched(v) else jnp.broadcast_to(v, (B,) + a.shape) for v, a in zip(outs, avals)]
+        res = [_stack(v, a, B) for v, a in zip(outs, avals)]
         return jax.tree.unflatten(jax.tree.structure(out_shape), res)
 
     return batched
