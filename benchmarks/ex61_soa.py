@@ -123,7 +123,7 @@ class Ex61:
 
 def run_rk4(M: dict, draws, dt: float, t_final: float, t_eval: float, t_end: float):
     """MC over the samples of `draws` ((n, 4): the two amplitude factors and the two phases of the
-    disturbance), noise-free, RK4 at dt; the metric as smojax.metrics: rms of f̂_a − f_a at the
+    disturbance), noise-free, RK4 at dt; the metric as smojax.dynamics.metrics: rms of f̂_a − f_a at the
     steps t_k = k·dt in [t_eval, t_end]. Returns (rms per sample, finite per sample, loop seconds,
     steps)."""
     import numpy as np

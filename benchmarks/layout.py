@@ -4,7 +4,7 @@ smojax writes the physics for one sample and batches it with `vmap`, so a per-sa
 states becomes a (samples, n) array with the states interleaved. A performance-aware NumPy or JAX
 author writes one (samples,) array per state instead. This probe times RK4 of Example 6.1's plant
 (6.1)–(6.2), u = d = f_a = 0, both ways and with the batch axis last (`vmap(in_axes=1)`), and
-batched by `smojax.soa.vmap` (what studies run: the per-sample code in the structure-of-arrays
+batched by `smojax.numerics.soa.vmap` (what studies run: the per-sample code in the structure-of-arrays
 layout), 4096 samples × 2000 steps on one device, best of 3. Measured on 2 cores: 7.5e6, 6.5e6,
 1.46e7 and 1.66e7 sample-steps/s (soa.vmap also leaves out A's zero entries):
 
@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax import soa
+from smojax.numerics import soa
 
 jax.config.update("jax_enable_x64", True)
 A = np.array([[0.0, 1.0, -0.9], [4.9, -2.0, 1.0], [-0.1, 0.0, -1.0]])
@@ -56,7 +56,7 @@ def main():
         ("vmap, (3, samples)", lambda x: scan(jax.vmap(lambda xi: rk4(f_vector, xi), in_axes=1, out_axes=1), x),
          np.ascontiguousarray(x0.T)),
         ("structure of arrays", lambda x: scan(lambda y: rk4(f_arrays, y), x), tuple(np.ascontiguousarray(x0.T))),
-        ("smojax.soa.vmap", soa.vmap(lambda xi: scan(lambda y: rk4(f_vector, y), xi)), x0),
+        ("smojax.numerics.soa.vmap", soa.vmap(lambda xi: scan(lambda y: rk4(f_vector, y), xi)), x0),
     )
     for name, fn, arg in cases:
         compiled = jax.jit(fn).lower(arg).compile()

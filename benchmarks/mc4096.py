@@ -37,7 +37,7 @@ Measured:
    Then
    - smojax: compile + run of MC-4096 at that dt, measured (float64 and float32), as a first run
      and run again with its compiled program loaded from the compilation cache the first one
-     filled (`smojax.engine.use_compilation_cache`; the *_warm_cache figures);
+     filled (`smojax.engine.runner.use_compilation_cache`; the *_warm_cache figures);
    - NumPy: its RK4 at the rk4 dt found (its rms_error equals smojax rk4's, step 0), the per-step
      time measured in 1. times the step count: extrapolated, printed as such;
    - diffrax: compile + run at that rtol on its first 256 samples, the run scaled linearly to 4096:
@@ -123,13 +123,13 @@ def study_overrides(s: dict) -> dict:
 def smojax_worker(s: dict) -> dict:
     import io
 
-    from smojax.sweep import run_sweep, use_cpu_devices
+    from smojax.study.sweep import run_sweep, use_cpu_devices
 
     use_cpu_devices()
     import jax
 
     from smojax.config import load
-    from smojax.engine import use_compilation_cache
+    from smojax.engine.runner import use_compilation_cache
 
     use_compilation_cache(s.get("xla_cache", "off"))  # a first run (cold) unless a cache folder is given
 
@@ -292,8 +292,8 @@ def write_workload(path: Path, n: int) -> None:
     import numpy as np
 
     from smojax.config import load
-    from smojax.experiment import Experiment
-    from smojax.study import parse_study
+    from smojax.config.experiment import Experiment
+    from smojax.config.study import parse_study
 
     cfg = load(BASE, {"sweep.n_per_point": n, "sweep.random": RANDOM, "noise.kind": "none"})
     e = Experiment(cfg)

@@ -4,7 +4,7 @@ Workload: Example 6.1, first fault (experiments/paper/ex61_fault1.toml) acting f
 a short run is in the regime most steps of a study are in), noise-free (--noise: with sensor
 noise), each sample
 with its own disturbance amplitudes (× U(0.5, 1.5)) and phases (U(0, 2π)), run the way a study runs
-it (`smojax.engine.ChunkRunner`: the sample's parameters drawn inside the compiled program, the
+it (`smojax.engine.runner.ChunkRunner`: the sample's parameters drawn inside the compiled program, the
 chunk sharded over every CPU device). "per cpu-s" is the work per second of process CPU time, which
 another load on the machine disturbs less than the wall time. One chunk of N samples × S steps per configuration
 (scheme × dtype), each timed R times, the configurations interleaved so that a machine shared with
@@ -38,7 +38,7 @@ NOISE, SENSOR = 1e-3, 1e-3  # --noise: uniform ±1e-3 on y from a 1 kHz sensor
 # same trajectory (XLA's sin is slower on larger arguments, so a step's cost depends a little on where
 # in the run it is); --dt semi_implicit=3e-3 gives the step the semi-implicit scheme converges at.
 DT = {"rk4": 1e-4, "semi_implicit": 1e-4, "imex3": 1e-4}
-BATCHING = {"soa": "smojax.soa", "jax": "jax"}  # the module whose `vmap` batches a sample's function
+BATCHING = {"soa": "smojax.numerics.soa", "jax": "jax"}  # the module whose `vmap` batches a sample's function
 
 
 def overrides(scheme: str, dt: float, steps: int, n: int, shared_phase: bool, noise: bool) -> dict:
@@ -181,9 +181,9 @@ def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None, ba
     import numpy as np
 
     from smojax.config import load
-    from smojax.engine import ChunkRunner
-    from smojax.experiment import Experiment
-    from smojax.study import parse_study
+    from smojax.engine.runner import ChunkRunner
+    from smojax.config.experiment import Experiment
+    from smojax.config.study import parse_study
 
     cfg = load(BASE, {**overrides(scheme, DT[scheme], steps, n, shared_phase, noise), **(extra or {})})
     exp = Experiment(cfg)
@@ -197,7 +197,7 @@ def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None, ba
     if xla:  # ChunkRunner.compile with these compiler options added to (or replacing) its own
         import jax
 
-        from smojax import engine
+        from smojax.engine import runner as engine
 
         xla = {**getattr(engine, "CPU_COMPILER_OPTIONS", {}), **xla}
         t0 = time.perf_counter()
@@ -225,12 +225,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--xla", nargs="*", default=[], metavar="OPTION=VALUE",
                     help="XLA compiler options, e.g. xla_cpu_enable_fast_math=true")
     ap.add_argument("--batching", nargs="+", default=["soa"], choices=sorted(BATCHING),
-                    help="soa: smojax.soa.vmap (what studies run); jax: jax.vmap, the states interleaved")
+                    help="soa: smojax.numerics.soa.vmap (what studies run); jax: jax.vmap, the states interleaved")
     ap.add_argument("--hlo", action="store_true", help="op counts of each compiled step")
     ap.add_argument("--dump-hlo", type=Path, default=None, help="write each optimised HLO text here")
     a = ap.parse_args(argv)
 
-    from smojax.sweep import use_cpu_devices
+    from smojax.study.sweep import use_cpu_devices
 
     use_cpu_devices(a.devices)
     import jax

@@ -24,16 +24,16 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 # The names below are imported on first use (PEP 562), so that `import smojax.config` or the CLI's
 # argument and config checks do not import JAX: a mistyped key is refused at once.
 _LAZY = {
-    "ConfigError": "registry", "load_config": ("config", "load"), "Decoupled": "decoupling", "decouple": "decoupling",
-    "example_61": "examples", "example_62": "examples", "Experiment": "experiment", "INJECTIONS": "injection",
-    "InjectionLaw": "injection", "METRICS": "metrics", "MetricSpec": "metrics", "Design": "observer",
-    "SCHEMES": "schemes", "ButcherTableau": "schemes", "Scheme": "schemes", "stability_warning": "schemes",
-    "FAULTS": "signals", "NOISES": "signals", "make_simulator": "simulate", "step": "simulate",
-    "AssumptionError": "system", "InputLaw": "system", "System": "system", "linear_system": "system",
-    "Check": "checks", "DesignReport": "checks", "admissibility": "checks", "check_design": "checks",
-    "constrained_lyap": "synthesis", "invariant_zeros": "synthesis", "lyap": "synthesis", "obsv": "synthesis",
-    "place": "synthesis", "synthesize": "synthesis", "propose": "synthesis",
-    "PLANTS": "plants", "register_plant": "plants", "Plant": "system", "PlantError": "system",
+    "ConfigError": "registry", "load_config": ("config", "load"), "Decoupled": "model.decoupling", "decouple": "model.decoupling",
+    "example_61": "model.examples", "example_62": "model.examples", "Experiment": "config.experiment", "INJECTIONS": "dynamics.injection",
+    "InjectionLaw": "dynamics.injection", "METRICS": "dynamics.metrics", "MetricSpec": "dynamics.metrics", "Design": "dynamics.observer",
+    "SCHEMES": "dynamics.schemes", "ButcherTableau": "dynamics.schemes", "Scheme": "dynamics.schemes", "stability_warning": "dynamics.schemes",
+    "FAULTS": "dynamics.signals", "NOISES": "dynamics.signals", "make_simulator": "dynamics.simulate", "step": "dynamics.simulate",
+    "AssumptionError": "model.system", "InputLaw": "model.system", "System": "model.system", "linear_system": "model.system",
+    "Check": "study.checks", "DesignReport": "study.checks", "admissibility": "study.checks", "check_design": "study.checks",
+    "constrained_lyap": "model.synthesis", "invariant_zeros": "model.synthesis", "lyap": "model.synthesis", "obsv": "model.synthesis",
+    "place": "model.synthesis", "synthesize": "model.synthesis", "propose": "model.synthesis",
+    "PLANTS": "model.plants", "register_plant": "model.plants", "Plant": "model.system", "PlantError": "model.system",
 }
 
 

@@ -14,8 +14,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from .registry import ConfigError
-from .results import ResultsExistError, ResultsWriteError
+from smojax.registry import ConfigError
+from smojax.engine.store import ResultsExistError, ResultsWriteError
 
 
 def _out(args, cfg) -> Path:
@@ -23,7 +23,7 @@ def _out(args, cfg) -> Path:
 
 
 def _load(args) -> dict:
-    from .config import load
+    from smojax.config import load
 
     return load(args.config, args.set)
 
@@ -33,7 +33,7 @@ def _jax_setup() -> None:
     (`engine.use_compilation_cache`); after the config is checked."""
     import jax
 
-    from .engine import use_compilation_cache
+    from smojax.engine.runner import use_compilation_cache
 
     jax.config.update("jax_enable_x64", True)
     use_compilation_cache()
@@ -53,16 +53,17 @@ def program() -> str:
 
 
 def cmd_run(args) -> int:
-    from . import results
+    from smojax.engine import store as results
 
     cfg = _load(args)
     out = _out(args, cfg)
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
     _jax_setup()
-    from .run import run
+    from smojax.report.dispatch import make_report
+    from smojax.study.run import run
 
     _admissible(cfg, args.force)
-    res = run(cfg, out, overwrite=args.overwrite, check_convergence=args.check_convergence)
+    res = run(cfg, out, overwrite=args.overwrite, finish=make_report, check_convergence=args.check_convergence)
     print(f"{cfg['name']}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
           f"run {res.meta['run_seconds']:.2f} s)")
     conv = res.metrics.get("convergence")
@@ -75,8 +76,8 @@ def cmd_run(args) -> int:
 
 
 def _metrics_line(m: dict) -> str:
-    """`name = value [unit]` for each metric of the table (smojax/metrics.py) that `m` holds."""
-    from .metrics import METRICS
+    """`name = value [unit]` for each metric of the table (smojax/dynamics/metrics.py) that `m` holds."""
+    from smojax.dynamics.metrics import METRICS
 
     def value(metric):
         v = m[metric.name]
@@ -89,10 +90,11 @@ def cmd_sweep(args) -> int:
     cfg = _load(args)  # before JAX: a config error costs nothing
     out = _out(args, cfg)
     _jax_setup()
-    from . import distributed
-    from .compare import is_comparison, run_compare
-    from .sweep import run_sweep, use_cpu_devices
-    from .sweep_resume import resume_command
+    from smojax.engine import distributed
+    from smojax.study.compare import is_comparison, run_compare
+    from smojax.study.sweep import run_sweep, use_cpu_devices
+    from smojax.study.resume import resume_command
+    from smojax.report.dispatch import make_report
 
     if args.processes is not None and not args.distributed:  # the local launcher: N workers below
         argv = worker_argv(args.sweep_parser, args, drop=LAUNCHER_DESTS)
@@ -117,12 +119,10 @@ def cmd_sweep(args) -> int:
             run_compare(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
                         dtype=args.dtype, resume_command=again)
             if lead:
-                from .report import make_report
-
                 make_report(out)
         else:
             run_sweep(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
-                      dtype=args.dtype, resume_command=again, report=lead)
+                      dtype=args.dtype, resume_command=again, finish=make_report if lead else None)
         if lead:
             print(f"results in {out}, report {out / 'report.html'}")
     except BaseException as exc:
@@ -145,7 +145,7 @@ def _launcher_flags(args) -> list[str]:
     return out
 
 
-# the flags of `--processes N` itself, not handed on to its workers (smojax/distributed/launcher.py)
+# the flags of `--processes N` itself, not handed on to its workers (smojax/engine/distributed/launcher.py)
 LAUNCHER_DESTS = ("processes", "distributed", "coordinator", "num_processes", "process_id", "func")
 
 
@@ -187,7 +187,7 @@ def worker_argv(sub_parser, args, drop: Sequence[str] = ()) -> list[str]:
 def cmd_design(args) -> int:
     cfg = _load(args)
     _jax_setup()
-    from .design_report import design_command
+    from smojax.report.design import design_command
 
     return design_command(cfg, config=args.config, out=args.out)
 
@@ -197,10 +197,11 @@ def cmd_tune(args) -> int:
     cfg = _load(args)
     out = _out(args, cfg)
     _jax_setup()
-    from .tune import toml_block, tune
+    from smojax.report.dispatch import make_report
+    from smojax.study.tune import toml_block, tune
 
     _admissible(cfg, args.force)
-    res = tune(cfg, out, overwrite=args.overwrite)
+    res = tune(cfg, out, overwrite=args.overwrite, finish=make_report)
     v = res["runs"][res["best_run"]]["validation"]
     print(f"{cfg['name']}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
           f"rms_error {v['rms_error']:.4g}, chatter_tv {v['chatter_tv']:.4g} 1/s  ({res['tune_seconds']:.1f} s)")
@@ -210,13 +211,13 @@ def cmd_tune(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report_folder import read_folder
+    from smojax.report.folder import read_folder
 
     read_folder(args.dir)  # not a results folder: refused before anything is imported or drawn
     if args.chatter_limit is not None and not args.chatter_limit > 0:
         raise ConfigError(f"--chatter-limit {args.chatter_limit}: must be a number > 0 (chatter_tv per second)")
     _jax_setup()
-    from .report import make_report
+    from smojax.report.dispatch import make_report
 
     path = make_report(Path(args.dir), chatter_limit=args.chatter_limit)
     print(f"report: {path}")
@@ -225,7 +226,7 @@ def cmd_report(args) -> int:
 
 def _admissible(cfg, force: bool) -> None:
     """Run the design checks first; refuse an inadmissible design unless --force."""
-    from .checks import admissibility
+    from smojax.study.checks import admissibility
 
     admissibility(cfg, force=force, stream=sys.stderr)
 
@@ -241,7 +242,7 @@ def _positive_int(text: str) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from smojax import __version__
 
     p = argparse.ArgumentParser(prog="smojax", description="Monte-Carlo robustness studies of sliding-mode "
                                 "fault-reconstruction observers: smojax run | sweep | design | report.")

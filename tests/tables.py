@@ -10,7 +10,7 @@ bound is 1e-10: well above what was measured, far below any difference a study r
 """
 import pandas as pd
 
-from smojax.metrics import FLOAT_METRICS as METRICS
+from smojax.dynamics.metrics import FLOAT_METRICS as METRICS
 
 RTOL = 1e-10
 

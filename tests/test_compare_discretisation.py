@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from smojax import ConfigError, load_config
-from smojax.compare import run_compare
-from smojax.report import make_report
+from smojax.study.compare import run_compare
+from smojax.report.dispatch import make_report
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 KEY = "observer.discretisation"

@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from smojax import ConfigError, load_config, metrics
+from smojax import ConfigError, load_config
+from smojax.dynamics import metrics
 from smojax.cli import main
 
 EX61 = "experiments/paper/ex61_fault1.toml"

@@ -5,7 +5,7 @@ import pytest
 
 from smojax import ConfigError, load_config
 from smojax.cli import main
-from smojax.convergence import check
+from smojax.study.convergence import check
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 SHORT = {"solver.t_final": 6.0, "metrics.t_eval": 4.0, "metrics.t_end": 6.0}

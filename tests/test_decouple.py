@@ -4,7 +4,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from smojax import AssumptionError, decouple, example_61, example_62, linear_system
-from smojax.decoupling import verify
+from smojax.model.decoupling import verify
 
 
 def test_example_61_matches_6_5_and_6_6():

@@ -10,10 +10,11 @@ import pytest
 from numpy.testing import assert_allclose
 
 from smojax import AssumptionError, decouple, example_61, example_62
-from smojax.checks import FAILS, HOLDS, NOT_CHECKED, admissibility, check_design
+from smojax.study.checks import FAILS, HOLDS, NOT_CHECKED, admissibility, check_design
+from smojax.report.design import render
 from smojax.cli import main
 from smojax.config import load
-from smojax.synthesis import (constrained_lyap, invariant_zeros, lyap, necessary_conditions, output_gain,
+from smojax.model.synthesis import (constrained_lyap, invariant_zeros, lyap, necessary_conditions, output_gain,
                               place, synthesize)
 
 PAPER = Path(__file__).resolve().parents[1] / "experiments" / "paper"
@@ -146,7 +147,7 @@ def test_report_example_61_fault3_warns_only():
 
 def test_report_example_62():
     r = check_design(load(EX62, {"design.gamma3": 0.2205, "design.gamma4": 0.0}))
-    assert r.admissible and not r.warnings, r.text()
+    assert r.admissible and not r.warnings, render(r)
     assert r.certificates["1"]["residual"] < 1e-9
     assert_allclose(r.certificates["2"]["P"], [[1.0]])
 
@@ -168,7 +169,7 @@ def custom(**over):
 
 def test_custom_baseline_holds():
     r = check_design(custom())
-    assert r.admissible, r.text()
+    assert r.admissible, render(r)
 
 
 @pytest.mark.parametrize("over, name, words", [
@@ -189,7 +190,7 @@ def test_custom_baseline_holds():
 def test_blocking_check_fails(over, name, words):
     r = check_design(custom(**over))
     c = r.check(name)
-    assert c.status == FAILS and c.blocking, r.text()
+    assert c.status == FAILS and c.blocking, render(r)
     assert words in c.detail
     assert not r.admissible and name in [f.name for f in r.failures]
     with pytest.raises(AssumptionError, match="--force"):
@@ -218,7 +219,7 @@ def test_sufficient_check_fails_and_only_warns(over, name, words):
     cfg = cfg61(**over) if "system.E" not in over else custom(**over)
     r = check_design(cfg)
     c = r.check(name)
-    assert c.status == FAILS and not c.blocking, r.text()
+    assert c.status == FAILS and not c.blocking, render(r)
     assert words in c.detail, c.detail
     assert r.admissible
     err = io.StringIO()
@@ -265,12 +266,12 @@ class Reached(Exception):
 
 
 def test_cli_run_refuses_inadmissible_and_force_overrides(tmp_path, capsys, monkeypatch):
-    import smojax.run
+    import smojax.study.run
 
     def fake_run(cfg, out, overwrite=False, **kw):
         raise Reached(cfg["observer"]["F1"])
 
-    monkeypatch.setattr(smojax.run, "run", fake_run)  # the gate is under test, not the simulation
+    monkeypatch.setattr(smojax.study.run, "run", fake_run)  # the gate is under test, not the simulation
     bad = ["--set", "observer.F1=[[-1.0]]", "--out", str(tmp_path / "r")]
     assert main(["run", str(EX61), *bad]) == 2
     err = capsys.readouterr().err

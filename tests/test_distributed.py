@@ -24,7 +24,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from smojax import distributed
+from smojax.engine import distributed
 from smojax.cli import LAUNCHER_DESTS, parser, worker_argv
 
 STUDY = """

@@ -12,9 +12,9 @@ from numpy.testing import assert_allclose
 
 from smojax import FAULTS, INJECTIONS, SCHEMES, ButcherTableau, Experiment, InjectionLaw, Scheme, load_config
 from smojax.cli import main
-from smojax.schemes import stability_warning
-from smojax.signals import FaultKind
-from smojax.simulate import initial_state, make_model, step
+from smojax.dynamics.schemes import stability_warning
+from smojax.dynamics.signals import FaultKind
+from smojax.dynamics.simulate import initial_state, make_model, step
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 SHORT = {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.2}
@@ -150,7 +150,7 @@ def test_public_names_are_the_objects_whatever_was_imported_first():
 
     import smojax
 
-    import smojax.experiment  # noqa: F401  (imports most submodules)
+    import smojax.config.experiment  # noqa: F401  (imports most submodules)
     clash = {m.name for m in pkgutil.iter_modules(smojax.__path__)} & set(smojax._LAZY)
     assert not clash
     assert callable(smojax.decouple) and smojax.decouple.__name__ == "decouple"

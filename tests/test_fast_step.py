@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from smojax import Experiment, load_config, signals
-from smojax import simulate as sim
-from smojax.engine import ChunkRunner
-from smojax.smallmat import MAX_EXPANDED, materialize, matvec, once
-from smojax.study import parse_study
+from smojax import Experiment, load_config
+from smojax.dynamics import signals
+from smojax.dynamics import simulate as sim
+from smojax.engine.runner import ChunkRunner
+from smojax.numerics.smallmat import MAX_EXPANDED, materialize, matvec, once
+from smojax.config.study import parse_study
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 

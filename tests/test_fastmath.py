@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from smojax import fastmath
+from smojax.numerics import fastmath
 
 FNS = [(fastmath.sin, np.sin), (fastmath.cos, np.cos)]
 

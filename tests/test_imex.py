@@ -9,7 +9,7 @@ import pytest
 
 from smojax import INJECTIONS, SCHEMES, ConfigError, Experiment, load_config
 from smojax.cli import main
-from smojax.schemes import ARS443
+from smojax.dynamics.schemes import ARS443
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 

@@ -12,9 +12,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from smojax import INJECTIONS, ConfigError, Experiment, load_config
-from smojax.checks import check_design
-from smojax.compare import COMPARE_KEY, run_compare
-from smojax.report import make_report
+from smojax.study.checks import check_design
+from smojax.study.compare import COMPARE_KEY, run_compare
+from smojax.report.dispatch import make_report
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 ST_GAINS = {"observer.k1": [5.1, 2.2], "observer.k2": [64.0, 74.0]}  # meet Levant's condition (test below)

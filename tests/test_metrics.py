@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from smojax import metrics
+from smojax.dynamics import metrics
 
 DT = 1e-3
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from smojax import ConfigError, Experiment, Plant, PlantError, load_config, register_plant
-from smojax.checks import FAILS, HOLDS, check_design
+from smojax.study.checks import FAILS, HOLDS, check_design
 from smojax.cli import main
-from smojax.plants import PLANTS
-from smojax.run import run, simulate_run
+from smojax.model.plants import PLANTS
+from smojax.study.run import run, simulate_run
 
 HERE = Path(__file__).parent
 SHORT = """
@@ -89,7 +89,7 @@ def test_synthesized_gains_pass_structural_checks_and_reconstruct_a_step(plant_d
     assert main(["design", str(cfg_file), "--out", str(plant_dir / "d.json")]) == 0
     out = capsys.readouterr().out
     assert "[observer]\n    L1 = [[" in out and "synthesized = " in out
-    res = run(load_config(cfg_file), plant_dir / "res", report=False)
+    res = run(load_config(cfg_file), plant_dir / "res")
     assert not res.metrics["diverged"] and res.metrics["rms_error"] < 0.05
     saved = load_config(plant_dir / "res" / "config.toml")  # the results folder records the gains
     assert saved["design"]["synthesized"] and np.shape(saved["observer"]["L1"]) == (2, 1)
@@ -100,13 +100,13 @@ def test_synthesized_gains_pass_structural_checks_and_reconstruct_a_step(plant_d
 def test_results_folder_records_model_and_reruns_it(plant_dir):
     cfg_file = _config(plant_dir, 'kind = "python"\nmodel = "plant_pendulum.py:pendulum"')
     out = plant_dir / "results" / "p"
-    res = run(load_config(cfg_file), out, report=False)
+    res = run(load_config(cfg_file), out)
     text = (out / "config.toml").read_text()
     assert 'model = "../../plant_pendulum.py:pendulum"' in text and "model_sha256" in text
     meta = json.loads((out / "meta.json").read_text())
     assert meta["plant"]["name"] == "pendulum" and meta["plant"]["states"] == ["theta", "omega", "p"]
     assert meta["plant"]["model_sha256"] and "test plant" in meta["plant"]["doc"]
-    again = run(load_config(out / "config.toml"), None, report=False)
+    again = run(load_config(out / "config.toml"), None)
     assert again.metrics == res.metrics
     (plant_dir / "plant_pendulum.py").write_text((plant_dir / "plant_pendulum.py").read_text() + "\n# edit\n")
     with pytest.raises(ConfigError, match="has changed since this config was written"):
@@ -114,7 +114,7 @@ def test_results_folder_records_model_and_reruns_it(plant_dir):
 
 
 def test_physical_sampling_for_any_plant(plant_dir):
-    from smojax.study import parse_study
+    from smojax.config.study import parse_study
 
     cfg = load_config(_config(plant_dir, 'kind = "python"\nmodel = "plant_pendulum.py:pendulum"'))
     exp = Experiment(cfg)

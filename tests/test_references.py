@@ -10,8 +10,8 @@ import scipy.linalg as sla
 from numpy.testing import assert_allclose
 
 from smojax import SCHEMES, Experiment, load_config, make_simulator
-from smojax.engine import ChunkRunner
-from smojax.study import parse_study
+from smojax.engine.runner import ChunkRunner
+from smojax.config.study import parse_study
 from tables import RTOL
 
 EX61 = "experiments/paper/ex61_fault1.toml"

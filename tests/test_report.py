@@ -10,11 +10,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from smojax.analysis import fmt, best_settings, binned_summary, default_chatter_limit, grid_table, summarize
-from smojax.report import make_report
-from smojax.report_folder import read_folder
-from smojax.report_sweep import SWEEP_FIGURES
-from smojax.sweep_plots import pareto_mask
+from smojax.config.study import grid_table
+from smojax.study.analysis import fmt, best_settings, binned_summary, default_chatter_limit, summarize
+from smojax.report.dispatch import make_report
+from smojax.report.folder import read_folder
+from smojax.report.sweep import SWEEP_FIGURES
+from smojax.report.sweep_plots import pareto_mask
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 GRID = {"observer.delta3": [0.001, 0.01, 0.1, 1.0], "observer.rho1": [1.0, 10.0, 100.0],
@@ -236,12 +237,12 @@ def test_summarise_and_pareto():
 def test_one_summary_keeps_every_grid_point(tmp_path):
     """The one summary (the sweep's summary.csv, the report's): every grid point of the study, an
     empty one with n_samples 0 and NaN statistics, std with ddof 1 (NaN for a single sample)."""
-    import smojax.report_sweep
-    import smojax.sweep
-    from smojax.analysis import STATS
-    from smojax.metrics import FLOAT_METRICS
+    import smojax.report.sweep
+    import smojax.study.sweep
+    from smojax.study.analysis import STATS
+    from smojax.dynamics.metrics import FLOAT_METRICS
 
-    assert smojax.sweep.summarize is smojax.report_sweep.summarize is summarize
+    assert smojax.study.sweep.summarize is smojax.report.sweep.summarize is summarize
     s = _samples()
     s = s[(s["grid_point"] != 3) & ((s["grid_point"] != 7) | (s["sample"] == 7 * N_PER))]
     summ = summarize(s, grid_table(GRID))
@@ -261,7 +262,7 @@ def test_one_summary_keeps_every_grid_point(tmp_path):
     # the report of an interrupted study (rows for 16 of 24 grid points) keeps the other 8, empty
     out = tmp_path / "partial"
     _write_sweep(out, complete=False)
-    _, rebuilt, keys = smojax.report_sweep.sweep_tables(read_folder(out))
+    _, rebuilt, keys = smojax.report.sweep.sweep_tables(read_folder(out))
     assert keys == list(GRID) and len(rebuilt) == 24 and (rebuilt["n_samples"] == 0).sum() == 8
 
 
@@ -285,13 +286,13 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
 def test_sweep_without_meta_or_summary(tmp_path, monkeypatch):
     import matplotlib.pyplot as plt
 
-    import smojax.report_sweep
+    import smojax.report.sweep
 
     def no_render(fig, path, **kw):  # the drawing itself is tested above; here only what is said
         plt.close(fig)
         Path(path).write_bytes(PNG_SIGNATURE)
 
-    monkeypatch.setattr(smojax.report_sweep, "save_png", no_render)
+    monkeypatch.setattr(smojax.report.sweep, "save_png", no_render)
     out = tmp_path / "bare"
     out.mkdir()
     _samples().to_parquet(out / "samples.parquet", index=False)
@@ -312,15 +313,25 @@ def test_not_a_results_folder(tmp_path):
         make_report(tmp_path / "empty" / "notes.txt")
 
 
+def test_a_kind_without_a_renderer_is_refused_and_nothing_written(tmp_path):
+    out = tmp_path / "odd"
+    out.mkdir()
+    (out / ".smojax.json").write_text(json.dumps({"format": 1, "kind": "mystery", "files": ["meta.json"]}))
+    (out / "meta.json").write_text(json.dumps({"kind": "mystery", "smojax": "0"}))
+    with pytest.raises(ValueError, match="kind 'mystery', which has no report.*known kinds: run, sweep, compare, tune"):
+        make_report(out)
+    assert sorted(p.name for p in out.iterdir()) == [".smojax.json", "meta.json"]
+
+
 @pytest.fixture(scope="module")
 def run_folder(tmp_path_factory):
     from smojax.config import load
-    from smojax.run import run
+    from smojax.study.run import run
 
     out = tmp_path_factory.mktemp("run") / "ex61"
     cfg = load(Path(__file__).parents[1] / "experiments/paper/ex61_fault1.toml",
                ["solver.t_final=2", "metrics.t_eval=1", "metrics.t_end=2"])
-    run(cfg, out, report=False)
+    run(cfg, out)
     return out
 
 

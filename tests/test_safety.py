@@ -22,11 +22,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from smojax import results, sweep_resume
+from smojax.engine import store as results
+from smojax.study import resume as sweep_resume
 from smojax.cli import main
 from smojax.config import ConfigError, load
-from smojax.sweep import run_sweep
-from smojax.sweep_plan import plan
+from smojax.study.sweep import run_sweep
+from smojax.study.plan import plan
+from smojax.report.dispatch import make_report
 from tables import assert_same_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +72,7 @@ def study_file(tmp_path_factory) -> Path:
 def finished(study_file, tmp_path_factory):
     """A complete study in chunks of 1 (four chunk files) with its report."""
     out = tmp_path_factory.mktemp("fin") / "out"
-    res = run_sweep(load(study_file), out, chunk_size=1, report=True, **quiet())
+    res = run_sweep(load(study_file), out, chunk_size=1, finish=make_report, **quiet())
     return res
 
 
@@ -101,17 +103,17 @@ def test_run_overwrite_refuses_a_user_folder(tmp_path, capsys):
 
 
 def test_run_overwrite_keeps_the_users_files_in_a_results_folder(tmp_path):
-    from smojax.run import run
+    from smojax.study.run import run
 
     out = tmp_path / "r"
     cfg = load(EX61, [a for a in FAST if a != "--set"])
-    run(cfg, out, report=False)
+    run(cfg, out)
     marker = json.loads((out / results.MARKER).read_text())
     assert marker["format"] == results.FORMAT and marker["kind"] == "run"
     assert {"config.toml", "meta.json", "metrics.json", "trace.parquet"} <= set(marker["files"])
     (out / "notes.txt").write_text("mine")
     old = (out / "meta.json").read_text()
-    run(cfg, out, overwrite=True, report=False)
+    run(cfg, out, overwrite=True)
     assert (out / "notes.txt").read_text() == "mine" and (out / "meta.json").read_text() != old
     assert "notes.txt" not in json.loads((out / results.MARKER).read_text())["files"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
@@ -189,10 +191,10 @@ def test_sweep_overwrite_computes_apart_and_ctrl_c_keeps_the_old_study(study_fil
 
 
 def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, monkeypatch):
-    from smojax import sweep
+    from smojax.study import chunks
 
     out = tmp_path / "o"
-    finish = sweep.Engine.finish
+    finish = chunks.Engine.finish
     calls = []
 
     def finish_then_stop(self, handle):
@@ -201,7 +203,7 @@ def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, mo
         calls.append(1)
         return finish(self, handle)
 
-    monkeypatch.setattr(sweep.Engine, "finish", finish_then_stop)
+    monkeypatch.setattr(chunks.Engine, "finish", finish_then_stop)
     rc = main(["sweep", str(study_file), "--out", str(out), "--chunk-size", "1", "--dtype", "float32",
                "--set", "observer.rho2=11.0"])
     assert rc == 130
@@ -209,7 +211,7 @@ def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, mo
     cmd = err.split("resume with:\n")[1].strip().splitlines()[0]
     assert "--chunk-size 1" in cmd and "--dtype float32" in cmd and "--set observer.rho2=11.0" in cmd
     assert cmd.startswith(sys.executable) or " sweep " in cmd
-    monkeypatch.setattr(sweep.Engine, "finish", finish)
+    monkeypatch.setattr(chunks.Engine, "finish", finish)
     args = shlex.split(cmd)
     assert main(args[args.index("sweep"):]) == 0
     meta = json.loads((out / "meta.json").read_text())
@@ -256,7 +258,7 @@ def test_done_chunks_of_a_5000_chunk_plan_reads_each_file_once(tmp_path, monkeyp
 def test_report_rebuilds_a_damaged_summary_and_keeps_figures(finished, tmp_path):
     import shutil
 
-    from smojax.report import make_report
+    from smojax.report.dispatch import make_report
 
     out = tmp_path / "s"
     shutil.copytree(finished.out, out)
@@ -271,7 +273,7 @@ def test_report_rebuilds_a_damaged_summary_and_keeps_figures(finished, tmp_path)
 def test_report_rebuilds_damaged_samples_from_the_chunks(finished, tmp_path):
     import shutil
 
-    from smojax.report import make_report
+    from smojax.report.dispatch import make_report
 
     out = tmp_path / "s"
     shutil.copytree(finished.out, out)
@@ -307,7 +309,7 @@ def test_kill_during_the_final_samples_write_then_resume_loses_nothing(study_fil
 
 
 def test_read_only_output_is_found_before_simulating(tmp_path, capsys, study_file, monkeypatch):
-    from smojax import run as run_mod
+    from smojax.study import run as run_mod
 
     ro = "/sys/smojax-test-read-only"  # not writable, even by root
     monkeypatch.setattr(run_mod, "simulate_run", lambda exp: pytest.fail("simulated before the folder check"))

@@ -4,11 +4,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from smojax import sensors, signals
+from smojax.dynamics import sensors
+from smojax.dynamics import signals
 from smojax.config import ConfigError, load
-from smojax.convergence import check, refined
-from smojax.experiment import Experiment
-from smojax.timegrid import graded_widths
+from smojax.study.convergence import check, refined
+from smojax.config.experiment import Experiment
+from smojax.dynamics.timegrid import graded_widths
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 SHORT = {"solver.t_final": 3.0, "metrics.t_eval": 2.0, "metrics.t_end": 3.0}
@@ -157,7 +158,7 @@ def test_sensor_config_errors():
 
 
 def test_a_swept_sample_period_must_be_a_whole_multiple_of_dt():
-    from smojax.sweep_plan import plan
+    from smojax.study.plan import plan
 
     cfg = load(EX61, overrides={**sampled("implicit", 1e-3, 1e-4), "sweep.grid": {"observer.sample_period": [1e-3, 1.5e-4]}})
     with pytest.raises(ConfigError, match="whole multiple"):

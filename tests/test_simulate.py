@@ -8,8 +8,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from smojax import Experiment, load_config
-from smojax import injection, signals
-from smojax.run import simulate_run
+from smojax.dynamics import injection
+from smojax.dynamics import signals
+from smojax.study.run import simulate_run
 
 PAPER = "experiments/paper/"
 

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from smojax import Experiment, load_config, soa
-from smojax.engine import ChunkRunner
-from smojax.study import parse_study
+from smojax import Experiment, load_config
+from smojax.numerics import soa
+from smojax.engine.runner import ChunkRunner
+from smojax.config.study import parse_study
 
 A = np.array([[0.0, 1.0, -0.9], [4.9, -2.0, 1.0], [-0.1, 0.0, -1.0]])
 

@@ -17,11 +17,11 @@ from tables import assert_same_table
 import pytest
 
 from smojax.config import ConfigError, load
-from smojax.results import TIMING_KEYS, ResultsExistError
-from smojax.metrics import FLOAT_METRICS
-from smojax.sweep import run_sweep
-from smojax.sweep_plan import plan
-from smojax.sweep_resume import resume_command
+from smojax.engine.store import TIMING_KEYS, ResultsExistError
+from smojax.dynamics.metrics import FLOAT_METRICS
+from smojax.study.sweep import run_sweep
+from smojax.study.plan import plan
+from smojax.study.resume import resume_command
 
 STUDY = textwrap.dedent('''
     name = "tiny"
@@ -122,7 +122,7 @@ DRIVER = textwrap.dedent('''
     import jax
     jax.config.update("jax_num_cpu_devices", int(sys.argv[3]))
     from smojax.config import load
-    from smojax.sweep import run_sweep
+    from smojax.study.sweep import run_sweep
     pause = float(sys.argv[4])
     run_sweep(load(sys.argv[1]), sys.argv[2], chunk_size=int(sys.argv[5]), progress=False,
               on_chunk=lambda c: time.sleep(pause))
@@ -205,8 +205,8 @@ def test_report_rebuilds_the_sweeps_summary(reference, tmp_path):
     folder without samples.parquet and summary.csv, it is the summary.csv the sweep wrote."""
     import shutil
 
-    from smojax.report_folder import read_folder
-    from smojax.report_sweep import sweep_tables
+    from smojax.report.folder import read_folder
+    from smojax.report.sweep import sweep_tables
 
     out = tmp_path / "bare"
     shutil.copytree(reference.out, out)

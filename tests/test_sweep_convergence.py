@@ -13,10 +13,11 @@ import pandas as pd
 import pytest
 
 from smojax.config import ConfigError, load
-from smojax.convergence import CHECKED
-from smojax import sweep_convergence as sc
-from smojax.sweep import run_sweep
-from smojax.sweep_plan import plan
+from smojax.study.convergence import CHECKED
+from smojax.study import convergence
+from smojax.study import sweep_convergence as sc
+from smojax.study.sweep import run_sweep
+from smojax.study.plan import plan
 from tables import RTOL
 
 EX61 = "experiments/paper/ex61_fault1.toml"
@@ -65,7 +66,7 @@ def test_rerun_samples_are_the_studys_samples(study):
     res, _ = study
     conv = pd.read_parquet(res.out / sc.TABLE)
     p = plan(_cfg())
-    assert conv["sample"].tolist() == sc.subset(p.convergence, p.study).tolist()
+    assert conv["sample"].tolist() == convergence.subset(p.convergence, p.study).tolist()
     assert conv.groupby("grid_point").size().tolist() == [2, 2]
     assert (conv["sample"] // 4 == conv["grid_point"]).all()
     rows = res.samples.set_index("sample").loc[conv["sample"]]
@@ -75,8 +76,8 @@ def test_rerun_samples_are_the_studys_samples(study):
     np.testing.assert_array_equal(fine["disturbance.phase[0,1]"], rows["disturbance.phase[0,1]"])
     np.testing.assert_array_equal(fine["solver.dt"], rows["solver.dt"] / 2)
     np.testing.assert_array_equal(conv["rms_error_dt2"], fine["rms_error"])
-    from smojax.engine import ChunkRunner
-    from smojax.sweep import chunk_frame
+    from smojax.engine.runner import ChunkRunner
+    from smojax.study.chunks import chunk_frame
 
     rp, run = sc.runner(p, 1, len(conv))
     metrics, cols = ChunkRunner.result(run.submit(conv["sample"].to_numpy()))
@@ -91,8 +92,8 @@ def test_rerun_samples_are_the_studys_samples(study):
 def test_report_hatches_the_integrator_limited_cells(study, tmp_path):
     from matplotlib.patches import Rectangle
 
-    from smojax import sweep_plots
-    from smojax.report import make_report
+    from smojax.report import sweep_plots
+    from smojax.report.dispatch import make_report
 
     res, _ = study
     out = tmp_path / "r"
@@ -137,14 +138,14 @@ def test_resume_reuses_the_reruns_and_redoes_a_lost_one(study, tmp_path):
 
 def test_subset_is_seeded_per_grid_point():
     study = lambda n_gp, n: types.SimpleNamespace(n_grid_points=n_gp, n_per_point=n)  # noqa: E731
-    spec = sc.Spec(fraction=0.05, tolerance=0.1, seed=1)
-    s = sc.subset(spec, study(5, 64))
+    spec = convergence.Spec(fraction=0.05, tolerance=0.1, seed=1)
+    s = convergence.subset(spec, study(5, 64))
     assert len(s) == 5 * 4 and np.array_equal(s, np.sort(s))  # ceil(0.05 × 64) = 4 per grid point
     assert (np.bincount(s // 64) == 4).all()
-    assert np.array_equal(sc.subset(spec, study(2, 64)), s[:8])  # a grid point's subset: not the grid's size
-    assert not np.array_equal(sc.subset(sc.Spec(0.05, 0.1, 2), study(5, 64)), s)
-    assert len(sc.subset(sc.Spec(0.01, 0.1, 1), study(3, 7))) == 3  # at least one per grid point
-    assert len(sc.subset(sc.Spec(0.1, 0.1, 1), study(1, 30))) == 3  # 0.1 × 30 is 3, not 4
+    assert np.array_equal(convergence.subset(spec, study(2, 64)), s[:8])  # a grid point's subset: not the grid's size
+    assert not np.array_equal(convergence.subset(convergence.Spec(0.05, 0.1, 2), study(5, 64)), s)
+    assert len(convergence.subset(convergence.Spec(0.01, 0.1, 1), study(3, 7))) == 3  # at least one per grid point
+    assert len(convergence.subset(convergence.Spec(0.1, 0.1, 1), study(1, 30))) == 3  # 0.1 × 30 is 3, not 4
 
 
 @pytest.mark.parametrize("conv,message", [
@@ -182,8 +183,8 @@ def test_a_study_without_the_key_is_as_before():
 
 def test_law_comparison_checks_each_law(tmp_path):
     """Each law's study reruns its own subset; the comparison's summary and report carry the verdicts."""
-    from smojax.compare import COMPARE_KEY, run_compare
-    from smojax.report import make_report
+    from smojax.study.compare import COMPARE_KEY, run_compare
+    from smojax.report.dispatch import make_report
 
     cfg = load(EX61, {**BASE, "solver.dt": 2e-4, "solver.t_final": 0.4, "metrics.t_end": 0.4, "sweep.n_per_point": 2,
                       "sweep.convergence": {"fraction": 0.5},

@@ -10,8 +10,9 @@ import pytest
 
 from smojax import SCHEMES, ButcherTableau, ConfigError, Experiment, Scheme, load_config
 from smojax.cli import main
-from smojax.study import parse_study
-from smojax.tune import Objective, parse_tune, tune
+from smojax.config.study import parse_study
+from smojax.report.dispatch import make_report
+from smojax.study.tune import Objective, parse_tune, tune
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 SHORT = {"solver.t_final": 0.6, "metrics.t_eval": 0.3, "metrics.t_end": 0.6, "fault.t0": 0.1,
@@ -45,7 +46,7 @@ def test_gradient_matches_central_differences():
 
 
 def test_tune_writes_its_folder_and_descends(tmp_path, capsys):
-    res = tune(_cfg(), tmp_path / "t", progress=False)
+    res = tune(_cfg(), tmp_path / "t", progress=False, finish=make_report)
     path = pd.read_parquet(tmp_path / "t" / "tune.parquet")
     assert sorted(path["run"].unique()) == [0, 1] and path["step"].max() == 3
     for _, p in path.groupby("run"):
@@ -58,6 +59,20 @@ def test_tune_writes_its_folder_and_descends(tmp_path, capsys):
     assert res["tuned"] == saved["tuned"]
     meta = json.loads((tmp_path / "t" / "meta.json").read_text())
     assert meta["steps"] == 600 and meta["compile_seconds"] > 0 and meta["run_seconds"] > 0  # 0.6 s at dt = 1e-3
+
+    # `smojax report` redraws a tune folder as a tune report (its kind is recorded), never as a run's
+    out = tmp_path / "t"
+    (out / "report.md").unlink()
+    assert main(["report", str(out)]) == 0
+    again = (out / "report.md").read_text()
+    assert again.startswith("# Tune") and "```toml\n[observer]\ndelta3 = " in again and "(not recorded)" not in again
+    # a damaged tune.json: refused with exit 2, the report left byte for byte as it was
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    (out / "tune.json").write_text('{"tuned": ')
+    assert main(["report", str(out)]) == 2
+    assert "tune.json or tune.parquet cannot be read" in capsys.readouterr().err
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file() and f.name != "tune.json"} == \
+        {k: v for k, v in before.items() if k != "tune.json"}
 
 
 def test_lbfgs_descends_too(tmp_path):

@@ -1,0 +1,1 @@
+"""What runs inside the scan, in JAX: injection laws, fault/disturbance/noise signals, sensors, integration schemes, the observer (4.2)–(4.3), the step, the sampled-data observer, time grids and the online metrics."""

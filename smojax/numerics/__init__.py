@@ -1,0 +1,1 @@
+"""Numerical kernels below the physics: branch-free sin/cos (fastmath), small matrix products and one-evaluation transcendentals (smallmat), and the structure-of-arrays batching (soa). The engine applies them; the physics never imports soa."""

@@ -1,0 +1,152 @@
+"""The text of a `DesignReport` (`smojax.study.checks`) and the `smojax design` entry point.
+
+The maths is in `smojax.study.checks`; this module only formats: `mat` and `num` put a matrix or a number
+on one line (the checks use them for their details), `render` lays out a whole report, and
+`design_command` prints it and writes its JSON.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from smojax.study.checks import HOLDS, NOT_CHECKED, mat, num
+
+
+def toml_block(gains: dict, how: str) -> str:
+    """The synthesized gains as an [observer] block to paste into a config (full precision, so that
+    the pasted config runs exactly the design smojax run/sweep use and record)."""
+    def row(v):
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+    lines = ["[observer]"]
+    for k in ("L1", "L2", "F1", "F2"):
+        M = np.atleast_2d(np.asarray(gains[k], float))
+        lines.append(f"{k} = [" + ", ".join(row(r) for r in M) + "]")
+    lines += ["", "[design]", 'synthesized = "' + how.replace('"', "'") + '"']
+    return "\n".join(lines)
+
+
+def proposal_lines(prop: dict) -> list[str]:
+    out = ["Proposed gains: [observer] leaves them out, so smojax synthesized them",
+           f"  how: {prop['how']}",
+           f"  eig(A01) = {mat(prop['poles1'])}   eig(A02) = {mat(prop['poles2'])}",
+           "  smojax run/sweep use these gains and record them in the results folder's config.toml;",
+           "  to fix them in your config, paste:", ""]
+    out += ["    " + ln if ln else "" for ln in toml_block(prop["gains"], prop["how"]).splitlines()]
+    return out + [""]
+
+
+def render(r) -> str:
+    """The text `smojax design` prints for the DesignReport `r`."""
+    out = [f"smojax design: {r.name} ({r.system})", ""]
+    d = r.decoupling
+    if d:
+        out.append(f"Decoupling (Section 3), method {d['method']!r}")
+        out.append(f"  T = {mat(d['T'])}   S = {mat(d['S'])}")
+        out.append(f"  Ā11 = {mat(d['A11'])}   Ā12 = {mat(d['A12'].ravel())}ᵀ   Ē1 = {mat(d['E1'])}ᵀ   C̄11 = {mat(d['C11'])}")
+        out.append(f"  Ā21 = {mat(d['A21'])}   Ā22 = {mat(d['A22'])}   Ē2 = {mat(d['E2'])}   D̄2 = {mat(d['D2'])}   C̄22 = {mat(d['C22'])}")
+        out.append("")
+    g = r.gains
+    if g:
+        out.append("Gains (4.6)")
+        for i in (1, 2):
+            out.append(f"  L{i} = {mat(g[f'L{i}'])}   eig(A0{i}) = {mat(g[f'eig_A0{i}'])}   F{i} = {mat(g[f'F{i}'])}")
+            if f"poles{i}" in g:
+                if f"L{i}_from_poles" in g:
+                    diff = g[f"L{i}_from_poles_diff"]
+                    same = "matches observer.L{}".format(i) if diff < 1e-6 else \
+                        f"observer.L{i} differs by up to {num(diff, 3)}"
+                    out.append(f"    place(Ā{i}{i}, C̄{i}{i}, {mat(g[f'poles{i}'])}) = {mat(g[f'L{i}_from_poles'])} ({same})")
+                else:
+                    out.append(f"    place(…, {mat(g[f'poles{i}'])}) failed: {g[f'L{i}_from_poles_error']}")
+        out.append("")
+    if getattr(r, "proposal", None):
+        out += proposal_lines(r.proposal)
+    if r.certificates:
+        out.append("Lyapunov pairs (4.7)–(4.8)")
+        for i, c in r.certificates.items():
+            if c["found"]:
+                out.append(f"  P{i} = {mat(c['P'])}   Q{i} = {mat(c['Q'])}   F{i} = {mat(c['F'])}   ({c['method']})")
+                out.append(f"     eig P{i} = {mat(c['eig_P'])}   eig Q{i} = {mat(c['eig_Q'])}   "
+                           f"‖P{i}Ē{i} − C̄{i}{i}ᵀF{i}ᵀ‖ = {c['residual']:.2g}")
+            else:
+                out.append(f"  P{i}: none found")
+        out.append("")
+    b = r.bounds
+    if b:
+        out.append("Bounds")
+        out.append(f"  γ1 = {num(b['gamma1'])}  (|d̄| through the matching of Assumption 4.6)")
+        out.append(f"  γ2 = {num(b['gamma2'])}  ({b['gamma2_how']})")
+        out.append(f"  γ3 = {num(b['gamma3'])}, γ4 = {num(b['gamma4'])}  ({b['gamma34_how']})")
+        out.append("")
+    if r.mu:
+        mu = r.mu
+        parts = [f"μ{k} = {num(mu[f'mu{k}'])}" for k in range(1, 6) if f"mu{k}" in mu]
+        out.append("Lemma 4.7 / 4.9 (4.11), (4.21):  " + ", ".join(parts) +
+                   f";  Ē1ᵀP1Ē1 = F1C̄11Ē1 = {num(mu['m1'])}")
+        out.append("")
+    out.append("Checks")
+    for c in r.checks:
+        tag = {HOLDS: "holds", NOT_CHECKED: "not checked"}.get(c.status, "FAILS" if c.blocking else "fails (warning)")
+        out.append(f"  {tag:<16} {c.name}: {c.detail}")
+    out.append("")
+    if r.admissible:
+        w = ", ".join(c.name for c in r.warnings)
+        out.append("Verdict: admissible" + (f"; sufficient conditions not met (warnings): {w}" if w else ""))
+    else:
+        out.append("Verdict: INADMISSIBLE: " + "; ".join(c.name for c in r.failures) +
+                   ". smojax run/sweep refuse it unless --force.")
+    return "\n".join(out)
+
+
+def _check_design_target(path: Path) -> None:
+    """Refuse to write the design report over a results folder's own file or over a file that is not
+    a design report (JSON with "admissible" and "checks"); check the folder can be written."""
+    from smojax.engine import store as results
+
+    if path.exists() and not path.is_file():
+        raise results.ResultsExistError(f"design --out {path}: exists and is not a file; give a .json path")
+    owned = results.owned_files(path.parent) if path.parent.is_dir() else None
+    if owned is not None and path.resolve() in {f.resolve() for f in owned}:
+        raise results.ResultsExistError(f"design --out {path}: that is a file of the results folder "
+                                        f"{path.parent}; give another .json path")
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+            ok = isinstance(old, dict) and "admissible" in old and "checks" in old
+        except (ValueError, OSError):
+            ok = False
+        if not ok:
+            raise results.ResultsExistError(f"design --out {path}: the file exists and is not a design report; "
+                                            "not overwriting it. Give another .json path")
+    results.check_writable(path.parent)
+
+
+def design_command(cfg: dict, config: str | Path | None, out: str | Path | None = None, stream=None) -> int:
+    """`smojax design CONFIG [--out PATH]`: print the report of `cfg` (loaded from the file `config`)
+    to `stream` (default sys.stdout), and write its JSON to `out` (a .json path, or a folder that gets design.json), by
+    default to <config stem>.design.json beside the config (one per experiment file, so that files in
+    one folder do not overwrite each other's). Returns the exit code: 0 if the design is admissible,
+    1 if not (2 is left for errors in the input)."""
+    from smojax.engine import store as results
+    from smojax.study.checks import check_design
+
+    stream = sys.stdout if stream is None else stream
+    if out:
+        path = Path(out)
+        if path.is_dir() or path.suffix.lower() != ".json":
+            path = path / "design.json"
+    elif config is not None:
+        path = Path(config).resolve().with_suffix(".design.json")
+    else:
+        raise ValueError("design_command: give `out` where the config came from no file")
+    _check_design_target(path)
+    report = check_design(cfg)
+    print(render(report), file=stream)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(path, json.dumps(report.to_dict(), indent=2, ensure_ascii=False) + "\n")
+    print(f"\nwritten {path}", file=stream)
+    return 0 if report.admissible else 1

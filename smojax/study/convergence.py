@@ -1,0 +1,238 @@
+"""Is a number the observer's or the integrator's? The same run at dt/2 and dt/4.
+
+`check(cfg)` reruns a single scenario's metrics at dt/2 and dt/4 with the same scheme and compares:
+each checked metric's relative change from dt to dt/2 and from dt/2 to dt/4, and the verdict
+`converged` = every checked metric changes by less than `tol` (10 %) from dt to dt/2. The checked
+metrics are rms_error, max_error, chatter_tv and state_rms_error; reach_time is left out (it is
+resolved only to the step, so it moves by dt by construction) and so is fault_tv (the fault's own).
+
+Noise drawn anew every step (noise.sample_period = 0) is a different signal at each dt, so the
+check needs the noise held over a sensor period (it is then the same draws at every dt).
+
+A study's `[sweep] convergence` table (`parse` → `Spec`) chooses which of its samples are rerun
+(`subset`); `sweep_convergence` reruns them.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+from smojax.config import ConfigError
+from smojax.registry import check_keys
+from smojax.config.experiment import Experiment
+
+CHECKED = ("rms_error", "max_error", "chatter_tv", "state_rms_error")
+TOLERANCE = 0.1
+
+
+def _metrics(cfg: dict) -> dict:
+    exp = Experiment(cfg)
+    with jax.enable_x64(True):
+        m, _ = jax.jit(exp.simulator())(exp.base_params())
+    return {k: float(m[k]) for k in CHECKED}
+
+
+def refined(cfg: dict, factor: int) -> dict:
+    """The same study with the integrator's steps `factor` times finer: the one place that says
+    what "the same run at dt/2" means. solver.dt / factor on the uniform grid, and a `solver.dt`
+    dimension of a [sweep] divided likewise (unless it is relative to solver.dt); on the graded grid
+    the first step / factor and `factor` times as many steps per sensor sample (`timegrid`). A
+    sampled observer keeps its Ts: only the plant's integration is refined."""
+    c = copy.deepcopy(cfg)
+    c["solver"]["dt"] = cfg["solver"]["dt"] / factor
+    if cfg["solver"]["grid"] == "graded":
+        c["solver"]["graded_steps"] = cfg["solver"]["graded_steps"] * factor
+    for sec in ("grid", "random"):
+        table = (c.get("sweep") or {}).get(sec) or {}
+        if "solver.dt" in table:
+            table["solver.dt"] = _finer_spec(table["solver.dt"], factor)
+        elif isinstance(table.get("solver"), dict) and "dt" in table["solver"]:
+            table["solver"]["dt"] = _finer_spec(table["solver"]["dt"], factor)
+    return c
+
+
+def _finer_spec(spec, factor: int):
+    """A [sweep] dimension of solver.dt with every step divided by `factor` (smojax/config/study.py's forms:
+    a list, {values|choice = [...]}, {linspace|logspace = [lo, hi, n]}, {uniform|log_uniform|normal =
+    [a, b]}); one relative to solver.dt is left as it is (solver.dt itself is refined)."""
+    if isinstance(spec, list):
+        return [v / factor for v in spec]
+    if not isinstance(spec, dict) or spec.get("relative"):
+        return spec
+    out = dict(spec)
+    for kind, args in spec.items():
+        if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
+            out[kind] = [args[0] / factor, args[1] / factor, args[2]]
+        elif kind in ("values", "choice", "uniform", "log_uniform", "normal") and isinstance(args, list):
+            out[kind] = [v / factor for v in args]
+    return out
+
+
+def _rel(a: float, b: float) -> float:
+    return abs(a - b) / abs(b) if b else (0.0 if a == b else math.inf)
+
+
+def check(cfg: dict, metrics: dict | None = None, tol: float = TOLERANCE) -> dict:
+    """{metric: relative change dt → dt/2, …, "steps": [dt, dt/2, dt/4], "values": {metric: [m(dt),
+    m(dt/2), m(dt/4)]}, "change_half_to_quarter": {...}, "tolerance", "converged"}; `metrics` are
+    the run's own at dt (computed when None)."""
+    noise = cfg["noise"]
+    if noise["kind"] != "none" and noise["amplitude"] > 0 and noise["sample_period"] <= 0:
+        raise ConfigError("the convergence check needs the noise held over a sensor period: noise.sample_period = 0 "
+                          "draws a new value every step, a different signal at dt/2; set noise.sample_period "
+                          "(e.g. to solver.dt)")
+    dt = cfg["solver"]["dt"]
+    values = {k: [] for k in CHECKED}
+    for factor in (1, 2, 4):
+        if factor == 1 and metrics is not None:
+            m = {k: metrics[k] for k in CHECKED}
+        else:
+            m = _metrics(refined(cfg, factor))
+        for k in CHECKED:
+            values[k].append(m[k])
+    change = {k: _rel(v[0], v[1]) for k, v in values.items()}
+    return dict(change, steps=[dt, dt / 2, dt / 4], values=values,
+                change_half_to_quarter={k: _rel(v[1], v[2]) for k, v in values.items()}, tolerance=tol,
+                converged=bool(all(c < tol for c in change.values())))
+
+
+def implementation(cfg: dict) -> str:
+    """One sentence: which discrete object computed a study's numbers (for every report's headline)."""
+    obs, sol = cfg.get("observer", {}), cfg.get("solver", {})
+    g = lambda v: "(not recorded)" if v is None else f"{v:g}"  # noqa: E731  (an old or partial config.toml)
+    scheme, dt = sol.get("scheme", "semi_implicit"), g(sol.get("dt"))
+    if obs.get("implementation", "continuous") == "sampled":
+        from smojax.dynamics.sampled import DISCRETISATIONS
+
+        disc = DISCRETISATIONS[obs.get("discretisation", "implicit")]
+        return (f"Sampled-data observer: updated once per Ts = {g(obs.get('sample_period'))} s by the "
+                f"'{disc.name}' discretisation ({disc.summary}), f̂_a held in between; the plant "
+                f"integrated by {scheme} at dt = {dt} s.")
+    if sol.get("grid", "uniform") == "graded":
+        where = (f"a graded grid of {sol.get('graded_steps')} steps per sensor sample of "
+                 f"{g(cfg.get('noise', {}).get('sample_period'))} s, the first {dt} s")
+    else:
+        where = f"dt = {dt} s"
+    return f"Continuous-time observer, integrated with the plant by {scheme} at {where}."
+
+
+def verdict(result: dict | None) -> str:
+    """One sentence on the convergence check's result (None: not checked)."""
+    if not result:
+        return ("Not checked for convergence in the step (`smojax run --check-convergence`, "
+                "`[sweep] convergence`): the numbers are those of the stated discrete implementation.")
+    tol = result.get("tolerance", TOLERANCE)
+    changes = ", ".join(f"{k} {100 * result[k]:.2g} %" for k in CHECKED if k in result)
+    if result.get("converged"):
+        return f"Converged in the step: every checked metric changes by less than {100 * tol:g} % at dt/2 ({changes})."
+    return (f"NOT converged in the step: a checked metric changes by more than {100 * tol:g} % at dt/2 ({changes}); "
+            "these numbers are the integrator's, not the observer's.")
+
+
+# ---------------------------------------------------------------- a study's [sweep] convergence table
+
+OPTIONS = ("fraction", "tolerance", "seed")
+
+
+@dataclass(frozen=True)
+class Spec:
+    fraction: float
+    tolerance: float
+    seed: int
+
+    def resolved(self) -> dict:
+        """The table as the saved config holds it (every option filled in)."""
+        return dict(fraction=self.fraction, tolerance=self.tolerance, seed=self.seed)
+
+    def per_point(self, n_per_point: int) -> int:
+        """Samples rerun per grid point: ceil(fraction × n_per_point), at least one."""
+        return max(1, min(n_per_point, math.ceil(self.fraction * n_per_point - 1e-9)))
+
+
+def _number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def parse(cfg: dict) -> Spec | None:
+    """The `sweep.convergence` table of `cfg`, validated (None when the study has none)."""
+    raw = (cfg.get("sweep") or {}).get("convergence")
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"'sweep.convergence' = {raw!r} must be a table, e.g. convergence = {{ fraction = 0.05 }} "
+                          "(optional: tolerance = 0.1, seed = 1)")
+    check_keys(raw, OPTIONS, "sweep.convergence")
+    if "fraction" not in raw:
+        raise ConfigError("'sweep.convergence' needs fraction: the share of each grid point's samples rerun at dt/2 "
+                          "and dt/4, e.g. convergence = { fraction = 0.05 }")
+    f = raw["fraction"]
+    if not _number(f) or not 0 < f <= 1:
+        raise ConfigError(f"'sweep.convergence.fraction' = {f!r} must be a number in (0, 1] (at least one sample "
+                          "per grid point is rerun)")
+    tol = raw.get("tolerance", TOLERANCE)
+    if not _number(tol) or not tol > 0:
+        raise ConfigError(f"'sweep.convergence.tolerance' = {tol!r} must be a number > 0 (the relative change "
+                          "from dt to dt/2 below which a metric counts as converged; 0.1 = 10 %)")
+    seed = raw.get("seed", cfg.get("seed", 0))
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"'sweep.convergence.seed' = {seed!r} must be an integer")
+    return Spec(fraction=float(f), tolerance=float(tol), seed=seed)
+
+
+# ---------------------------------------------------------------- which samples
+
+
+def _mix(x: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser, elementwise on uint64 (wrapping arithmetic)."""
+    with np.errstate(over="ignore"):
+        x = x + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
+def subset(spec: Spec, study) -> np.ndarray:
+    """The rerun sample indices, sorted: `spec.per_point` of every grid point of `study`."""
+    n, k = study.n_per_point, spec.per_point(study.n_per_point)
+    salt = _mix(np.asarray([spec.seed % 2**64], np.uint64))[0]
+    block = max(1, 2**22 // n)  # grid points per block: bounded memory for a large study
+    out = []
+    for g0 in range(0, study.n_grid_points, block):
+        g = np.arange(g0, min(g0 + block, study.n_grid_points), dtype=np.int64)
+        idx = g[:, None] * n + np.arange(n, dtype=np.int64)[None, :]
+        score = _mix(idx.astype(np.uint64) ^ salt)
+        pick = np.sort(np.argsort(score, axis=1, kind="stable")[:, :k], axis=1)
+        out.append((g[:, None] * n + pick).ravel())
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def check_noise(cfg: dict, study, base: dict, samples: np.ndarray) -> None:
+    """Refuse a sensor that samples anew every step at any rerun sample (noise.sample_period below
+    its step) while it draws noise or delays by whole samples: at dt/2 that would be another signal
+    (or another delay), not the same one integrated more finely."""
+    sensor = cfg.get("sensor") or {}
+    delayed = sensor.get("delay", 0) > 0 or any(d.path == ("sensor", "delay") for d in study.dims)
+    if cfg["noise"]["kind"] == "none" and not delayed:
+        return
+    _, params = study.table(samples, base)  # every leaf with a leading sample axis
+    n = len(samples)
+    amp = np.max(np.abs(np.asarray(params["noise"]["amplitude"], float)).reshape(n, -1), axis=1)
+    if cfg["noise"]["kind"] == "none":
+        amp = np.zeros(n)
+    delay = np.asarray(params["sensor"]["delay"], float).reshape(n) if "sensor" in params else np.zeros(n)
+    ts = np.asarray(params["noise"]["sample_period"], float).reshape(n)
+    dt = np.asarray(params["dt"], float).reshape(n)
+    bad = ((amp > 0) | (delay > 0)) & (ts < dt * (1 - 1e-9))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        what = ("the noise held over a sensor period", "draws a new value every step") if amp[i] > 0 else \
+            ("a sensor period for sensor.delay", "counts the delay in steps")
+        raise ConfigError(
+            f"sweep.convergence needs {what[0]}: noise.sample_period = {ts[i]:g} < dt = {dt[i]:g} (at "
+            f"{int(bad.sum())} of the {n} rerun samples, e.g. sample {int(samples[i])}) {what[1]}, a different "
+            "signal at dt/2; set noise.sample_period (e.g. to solver.dt, a sensor sampled at the step), or "
+            "leave sweep.convergence out")

@@ -1,0 +1,218 @@
+"""The results folder of a study, for resuming it: the chunk files (`chunk_path`), which chunks are
+done (`done_chunks`), the check of the folder before a study starts or resumes (`prepare`), the
+files a new study writes first (`start_folder`), the rows of all chunks (`read_samples`), and the
+command that resumes an interrupted study (`resume_command`)."""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import re
+import shlex
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+
+from smojax.engine import distributed
+from smojax.engine import store as results
+from smojax.config import ConfigError, for_folder
+from smojax.study.plan import Plan, plan
+
+CHUNK_NAME = "chunk_{:05d}.parquet"
+
+
+def chunk_dir(out: Path) -> Path:
+    return out / "chunks"
+
+
+def chunk_path(out: Path, c: int) -> Path:
+    return chunk_dir(out) / CHUNK_NAME.format(c)
+
+
+CHUNK_RE = re.compile(r"chunk_(\d{5,})\.parquet")
+
+
+def chunk_files(out: Path) -> dict[int, Path]:
+    """{c: path} of the chunk files in out/chunks, from one listing of the folder."""
+    try:
+        entries = list(os.scandir(chunk_dir(out)))
+    except FileNotFoundError:
+        return {}
+    found = {}
+    for e in entries:
+        m = CHUNK_RE.fullmatch(e.name)
+        if m and e.is_file():
+            found[int(m.group(1))] = Path(e.path)
+    return found
+
+
+def chunk_is_complete(f: Path, samples: np.ndarray) -> bool:
+    """Whether the chunk file `f` holds `samples` (consecutive indices): from the file's footer (row
+    count and the sample column's min and max), read without the data; a file whose footer gives
+    no statistics has its sample column read. A damaged file (a crash mid-write) is not complete."""
+    try:
+        md = pq.read_metadata(f)
+        if md.num_rows != len(samples):
+            return False
+        col = md.schema.to_arrow_schema().get_field_index("sample")
+        if col < 0:
+            return False
+        lo = hi = None
+        for g in range(md.num_row_groups):
+            st = md.row_group(g).column(col).statistics
+            if st is None or not st.has_min_max:
+                s = pd.read_parquet(f, columns=["sample"])["sample"].to_numpy()
+                return np.array_equal(s, samples)
+            lo = st.min if lo is None else min(lo, st.min)
+            hi = st.max if hi is None else max(hi, st.max)
+        return len(samples) == 0 or (lo == samples[0] and hi == samples[-1])
+    except Exception:  # noqa: BLE001  (a truncated or foreign file: compute the chunk again)
+        return False
+
+
+def done_chunks(out: Path, p: Plan) -> set[int]:
+    """Chunks whose file exists and holds exactly that chunk's samples (a damaged file is redone).
+    O(number of chunk files): one listing of out/chunks and one footer read per file."""
+    return {c for c, f in chunk_files(out).items()
+            if c < p.n_chunks and chunk_is_complete(f, p.chunk_samples(c))}
+
+
+def read_samples(out: Path, p: Plan) -> pd.DataFrame:
+    """The rows of every chunk, in sample order; refuses chunk files that do not hold each sample once."""
+    samples = pd.concat([pd.read_parquet(chunk_path(out, c)) for c in range(p.n_chunks)],
+                        ignore_index=True).sort_values("sample", ignore_index=True)
+    if not np.array_equal(samples["sample"].to_numpy(), np.arange(p.n_samples)):
+        raise RuntimeError(f"{out}: the chunk files do not hold samples 0…{p.n_samples - 1} exactly once")
+    return samples
+
+
+def saved_samples(out: Path, p: Plan) -> pd.DataFrame | None:
+    """samples.parquet of a finished study when it is whole (every sample once, the study's columns),
+    else None (then the rows are assembled again from the chunks)."""
+    f = out / "samples.parquet"
+    if not f.is_file():
+        return None
+    try:
+        if pq.read_metadata(f).num_rows != p.n_samples:
+            return None
+        s = pd.read_parquet(f)
+    except Exception:  # noqa: BLE001  (damaged: rebuilt from the chunks)
+        return None
+    if "sample" not in s or not np.array_equal(s["sample"].to_numpy(), np.arange(p.n_samples)):
+        return None
+    return s
+
+
+def resume_command(out: Path, config=None, sets=(), *, program: str = "smojax", chunk_size: int | None = None,
+                   dtype: str | None = None, force: bool = False, extra=()) -> str:
+    """The command that finishes the study in `out`: `PROGRAM sweep CONFIG [--set …] [--chunk-size N]
+    [--dtype D] [--force] --out OUT --resume`, with the config file, --set overrides and flags it was
+    started with where known (a flag left out would make the resumed config differ and be refused).
+    `program`: the executable as the user ran it (`cli.program()`); `extra`: further arguments."""
+    q = shlex.quote
+    out = q(str(out))
+    if config is None:
+        return f"{program} sweep CONFIG --out {out} --resume"
+    parts = [program, "sweep", q(str(config)), *(f"--set {q(s)}" for s in sets or ())]
+    if chunk_size is not None:
+        parts.append(f"--chunk-size {chunk_size}")
+    if dtype is not None:
+        parts.append(f"--dtype {dtype}")
+    if force:
+        parts.append("--force")
+    parts += [q(str(x)) for x in extra]
+    return " ".join([*parts, f"--out {out}", "--resume"])
+
+
+def _canon(cfg: dict) -> str:
+    return json.dumps(results.jsonable(cfg), sort_keys=True)
+
+
+def _diff_keys(a, b, prefix="") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [k for key in sorted(set(a) | set(b))
+                for k in _diff_keys(a.get(key), b.get(key), f"{prefix}{key}.")]
+    return [] if _canon(a) == _canon(b) else [prefix.rstrip(".")]
+
+
+def _toml_cfg(cfg: dict) -> dict:
+    """Sweep keys quoted for config.toml: a dotted or indexed key is one TOML key, not nested tables."""
+    out = copy.deepcopy(cfg)
+    for sec in ("grid", "random"):
+        if sec in out.get("sweep", {}):
+            out["sweep"][sec] = {json.dumps(k): v for k, v in out["sweep"][sec].items()}
+    return out
+
+
+def start_folder(out: Path, p: Plan) -> None:
+    """The files of a new study, written before its first chunk: study.json (what --resume checks
+    against) and config.toml (the resolved config)."""
+    out.mkdir(parents=True, exist_ok=True)
+    results.claim(out, "sweep", ["study.json", "config.toml", "meta.json"])  # first: the folder is ours
+    results.write_json(out / "study.json", {"config": for_folder(p.cfg, out), "n_samples": p.n_samples,
+                                            "n_chunks": p.n_chunks, "n_steps": p.n_steps})
+    results.write_config(out, _toml_cfg(p.cfg))
+
+
+def _read_study(state: Path) -> dict:
+    """study.json of a folder to resume; a damaged one is refused with what to do."""
+    what = (f"{state} is damaged ({{}}); --resume cannot check the study against it. Start again with "
+            "--overwrite, or choose another --out")
+    try:
+        saved = json.loads(state.read_text())
+    except (ValueError, OSError) as exc:
+        raise results.ResultsExistError(what.format(f"not JSON: {exc}")) from None
+    if not isinstance(saved, dict) or not isinstance(saved.get("config"), dict):
+        raise results.ResultsExistError(what.format('no "config" table'))
+    if not isinstance(saved["config"].get("sweep", {}), dict):
+        raise results.ResultsExistError(what.format('its "config" has no [sweep] table'))
+    return saved
+
+
+def prepare(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype) -> tuple[Plan, dict | None]:
+    """Plan the study and check the folder: a new study, a resumable one, or a refusal."""
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite contradict each other; choose one")
+    saved = None
+    state = out / "study.json"
+    if resume and out.is_dir() and any(out.iterdir()):
+        if not state.is_file():
+            raise results.ResultsExistError(f"{out} is not a sweep results folder (no study.json); "
+                                            "cannot --resume it; choose another --out")
+        saved = _read_study(state)
+        results.check_writable(out)
+    elif not resume:
+        results.check_target(out, overwrite=overwrite, kind="sweep")
+    else:
+        results.check_writable(out)
+    p = plan(cfg, chunk_size, dtype, saved=saved["config"] if saved else None)
+    if saved is not None and _canon(saved["config"]) != _canon(for_folder(p.cfg, out)):  # plant file relative to out
+        keys = _diff_keys(results.jsonable(saved["config"]), results.jsonable(for_folder(p.cfg, out)))
+        raise ConfigError(f"--resume: {out} was started with a different config (differs in: "
+                          f"{', '.join(keys)}); resume with the same config and --set/--chunk-size/"
+                          "--dtype, or choose a new --out")
+    return p, saved
+
+
+def prepare_distributed(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype):
+    """`prepare` of a multi-process run: process 0 checks the results folder (only it reads or
+    writes there) and hands its verdict and the saved study (--resume) to the others, which then
+    plan from the same inputs."""
+    lead = distributed.cluster().is_coordinator
+    p = saved = failure = None
+    if lead:
+        try:
+            p, saved = prepare(cfg, out, resume, overwrite, chunk_size, dtype)
+        except (ConfigError, results.ResultsExistError) as exc:
+            failure = exc
+    msg = distributed.broadcast_json({"error": str(failure) if failure else None, "saved": saved} if lead else None)
+    if failure is not None:
+        raise failure
+    if msg["error"] is not None:
+        raise ConfigError(f"process 0 refused the study: {msg['error']}")
+    if lead:
+        return p, saved
+    saved = msg["saved"]
+    return plan(cfg, chunk_size, dtype, saved=saved["config"] if saved else None), saved

@@ -1,0 +1,379 @@
+"""`smojax tune`: the observer's parameters by gradient descent through the simulation.
+
+    [tune]
+    objective = "rms_error"          # or "state_rms_error": the mean over the batch of a smooth metric
+    chatter_weight = 0.0             # objective + weight × chatter_tv
+    chatter_limit = 50.0             # or: objective subject to chatter_tv ≤ limit, by the penalty
+                                     #   penalty × max(0, chatter_tv/limit − 1)² (penalty default 1)
+    train = 32                       # samples 0 … train−1 of the [sweep.random] draws
+    validate = 64                    # the next `validate` samples, held out
+    steps = 40                       # optimiser steps in the scaled coordinates:
+    optimiser = "adam"               #   Adam (optax), its rate decaying from `learning_rate` to 1/20
+    learning_rate = 0.1              #   (cosine); or "lbfgs" (optax, zoom line search; no rate)
+    map = 16                         # optional: validation objective on a map × map grid of the first
+                                     #   two parameters over their bounds (the descent drawn on it)
+    [tune.params."observer.delta3"]
+    bounds = [1e-3, 1.0]
+    scale = "log"                    # or "linear"
+    start = [0.01, 0.3]              # one value per run (several runs: several starting points)
+
+A parameter is any per-sample observer key (`observer.rho1 rho2 delta3 delta4 tau k1[i] k2[i]`). It
+is moved in a scaled coordinate u: x = lo + (hi − lo)·sigmoid(u) (of log x for scale = "log"), so
+every step stays inside the bounds. The objective is differentiated through the whole scan:
+rms_error and state_rms_error are smooth functions of the trajectory; chatter_tv (a sum of |Δe|)
+is used as it is, its gradient exact wherever no Δe is exactly 0 (almost surely under noise).
+The observer's poles are not offered: (4.7)–(4.8) tie L, P and F together, and a differentiable
+placement of L alone would silently break (4.8) for the given F; the gains come from `smojax design`.
+Memory: the scan is checkpointed (`make_simulator(checkpoint=True)`), so reverse mode stores the
+carry of each step, O(steps × batch × |State|), not every intermediate of a step.
+
+Results: tune.json (the best run's tuned parameters as dotted keys, every run's path and its
+training and validation objective per step, the final validation metrics, the map's best point
+and the costs), tune.parquet (one row per run and step), and the report (report.md/html).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from smojax.engine import store as results
+from smojax.config import ConfigError
+from smojax.registry import check_keys
+from smojax.config.experiment import PARAM_PATHS, Experiment
+from smojax.dynamics.injection import INJECTIONS
+from smojax.dynamics.metrics import FLOAT_METRICS
+from smojax.dynamics.schemes import SCHEMES
+from smojax.config.study import Study, _ELEMENT, get_path, parse_study, set_path
+
+OBJECTIVES = ("rms_error", "state_rms_error")
+TUNE_KEYS = ("objective", "chatter_weight", "chatter_limit", "penalty", "train", "validate", "steps",
+             "optimiser", "learning_rate", "map", "params")
+OPTIMISERS = {"adam": "optax.adam, its rate decaying (cosine) to 1/20", "lbfgs": "optax.lbfgs, zoom line search"}
+PARAM_KEYS = ("bounds", "scale", "start")
+TUNABLE = tuple(k for k in PARAM_PATHS if k.startswith("observer.") and k != "observer.xhat0")
+
+
+@dataclass(frozen=True)
+class Param:
+    key: str
+    path: tuple
+    index: tuple | None
+    lo: float
+    hi: float
+    log: bool
+    starts: tuple
+
+    def to_x(self, u):
+        """The parameter's value from its scaled coordinate u (inside the bounds for every u)."""
+        a, b = (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+        y = a + (b - a) * jax.nn.sigmoid(u)
+        return jnp.exp(y) if self.log else y
+
+    def to_u(self, x: float) -> float:
+        a, b = (math.log(self.lo), math.log(self.hi)) if self.log else (self.lo, self.hi)
+        f = ((math.log(x) if self.log else x) - a) / (b - a)
+        return math.log(f / (1.0 - f))
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    params: tuple
+    objective: str
+    chatter_weight: float
+    chatter_limit: float | None
+    penalty: float
+    train: int
+    validate: int
+    steps: int
+    optimiser: str
+    learning_rate: float
+    map: int
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.params[0].starts)
+
+
+def _number(key, v, positive=False, integer=False):
+    ok = not isinstance(v, bool) and isinstance(v, int if integer else (int, float)) and math.isfinite(v)
+    if not ok or (positive and not v > 0) or (not positive and v < 0):
+        what = "a positive integer" if integer else ("a number > 0" if positive else "a number ≥ 0")
+        raise ConfigError(f"'tune.{key}' = {v!r} must be {what}")
+    return v
+
+
+def _choice(key, v, names):
+    if v not in names:
+        raise ConfigError(f"'tune.{key}' = {v!r} is not one of {', '.join(names)}")
+    return v
+
+
+def parse_tune(cfg: dict, base: dict) -> TuneSpec:
+    """Validate the [tune] table against the experiment's params (`Experiment.base_params()`)."""
+    t = cfg.get("tune")
+    if not t:
+        raise ConfigError("no [tune] section: add [tune.params.\"observer.delta3\"] bounds = [lo, hi], scale, start "
+                          "(see smojax/study/tune.py)")
+    check_keys(t, TUNE_KEYS, "tune")
+    objective = t.get("objective", "rms_error")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"'tune.objective' = {objective!r} is not one of {', '.join(OBJECTIVES)} (smooth metrics; "
+                          "add chatter_tv through tune.chatter_weight or tune.chatter_limit)")
+    law, scheme = INJECTIONS[cfg["observer"]["injection"]], SCHEMES[cfg["solver"]["scheme"]]
+    for what, obj in (("observer.injection", law), ("solver.scheme", scheme)):
+        if not getattr(obj, "differentiable", True):
+            raise ConfigError(f"{what} = '{obj.name}' has no differentiable step; `smojax tune` needs one "
+                              f"(e.g. solver.scheme = \"semi_implicit\", observer.injection = \"smooth\")")
+    raw = t.get("params") or {}
+    if not isinstance(raw, dict) or not raw:
+        raise ConfigError("[tune.params] is empty: name at least one parameter, e.g. [tune.params.\"observer.delta3\"]")
+    params = []
+    for key, spec in _flat(raw).items():
+        m = _ELEMENT.match(key)
+        name, index = (m["base"], tuple(int(i) for i in m["idx"].split(","))) if m else (key, None)
+        if name not in TUNABLE:
+            why = ("it is not an observer parameter" if name in PARAM_PATHS or "." in name else "it is not a config key")
+            raise ConfigError(f"tune: '{key}' cannot be tuned ({why}); tunable keys: {', '.join(TUNABLE)} "
+                              "(k1, k2 by element, e.g. 'observer.k1[0]')")
+        bad = [k for k in spec if k not in PARAM_KEYS]
+        if bad:
+            raise ConfigError(f"tune: '{key}': unknown option(s) {bad}; use {', '.join(PARAM_KEYS)}")
+        b = spec.get("bounds")
+        if not (isinstance(b, list) and len(b) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                             for v in b) and b[0] < b[1]):
+            raise ConfigError(f"tune: '{key}': bounds must be [low, high] with low < high, got {b!r}")
+        scale = spec.get("scale", "log")
+        if scale not in ("log", "linear"):
+            raise ConfigError(f"tune: '{key}': scale = {scale!r} is not 'log' or 'linear'")
+        if scale == "log" and b[0] <= 0:
+            raise ConfigError(f"tune: '{key}': a log scale needs bounds > 0, got {b}")
+        nominal = np.asarray(get_path(base, PARAM_PATHS[name]), float)
+        if index is not None and (len(index) != nominal.ndim or any(i >= s for i, s in zip(index, nominal.shape))):
+            raise ConfigError(f"tune: '{key}': index {list(index)} is outside '{name}' of shape {list(nominal.shape)}")
+        if index is None and nominal.ndim:
+            raise ConfigError(f"tune: '{key}' is an array; tune its elements, e.g. '{name}[0]'")
+        start = spec.get("start", float(nominal if index is None else nominal[index]))
+        starts = tuple(float(v) for v in (start if isinstance(start, list) else [start]))
+        for s in starts:
+            if not b[0] < s < b[1]:
+                raise ConfigError(f"tune: '{key}': start {s:g} lies outside its bounds {b} (strictly inside: the "
+                                  "scaled coordinate maps the open interval)")
+        params.append(Param(key=key, path=PARAM_PATHS[name], index=index, lo=float(b[0]), hi=float(b[1]),
+                            log=scale == "log", starts=starts))
+    runs = {len(p.starts) for p in params}
+    if len(runs - {1}) > 1:
+        raise ConfigError("tune: every parameter's start must list the same number of runs (or one value)")
+    n_runs = max(runs)
+    params = [Param(**{**p.__dict__, "starts": p.starts * n_runs if len(p.starts) == 1 else p.starts}) for p in params]
+    lim = t.get("chatter_limit")
+    spec = TuneSpec(params=tuple(params), objective=objective,
+                    chatter_weight=float(_number("chatter_weight", t.get("chatter_weight", 0.0))),
+                    chatter_limit=None if lim is None else float(_number("chatter_limit", lim, positive=True)),
+                    penalty=float(_number("penalty", t.get("penalty", 1.0), positive=True)),
+                    train=_number("train", t.get("train", 32), positive=True, integer=True),
+                    validate=_number("validate", t.get("validate", 64), positive=True, integer=True),
+                    steps=_number("steps", t.get("steps", 40), positive=True, integer=True),
+                    optimiser=_choice("optimiser", t.get("optimiser", "adam"), OPTIMISERS),
+                    learning_rate=float(_number("learning_rate", t.get("learning_rate", 0.1), positive=True)),
+                    map=_number("map", t.get("map", 0), integer=True))
+    if spec.map and len(params) < 2:
+        raise ConfigError("'tune.map' draws the first two parameters: tune at least two")
+    return spec
+
+
+def _flat(table: dict, prefix: str = "") -> dict:
+    """[tune.params] written as quoted keys or as nested TOML tables → {"dotted.key": spec}."""
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and not set(v) & set(PARAM_KEYS) and v:
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v if isinstance(v, dict) else {}
+    return out
+
+
+class Objective:
+    """The batch objective J(u) of the scaled parameters and its gradient, compiled once."""
+
+    def __init__(self, exp: Experiment, study: Study, spec: TuneSpec):
+        self.spec, self.study, self.base = spec, study, exp.base_params()
+        self.sim = exp.simulator(checkpoint=True)
+        self.loss_and_grad = jax.jit(jax.value_and_grad(self._loss))
+        self.metrics = jax.jit(self._metrics)
+
+    def params_of(self, u, i):
+        p = self.study.sample(i, self.base)[1]
+        for k, par in enumerate(self.spec.params):
+            x = par.to_x(u[k])
+            if par.index is not None:
+                x = jnp.asarray(get_path(p, par.path)).at[par.index].set(x)
+            p = set_path(p, par.path, x)
+        return p
+
+    def _metrics(self, u, idx):
+        return jax.vmap(lambda i: self.sim(self.params_of(u, i))[0])(idx)
+
+    def value(self, m):
+        """The objective from a batch of metrics (jnp or NumPy): mean objective metric, plus the
+        chatter weight or limit penalty on the mean chatter_tv."""
+        s = self.spec
+        j = m[s.objective].mean() + s.chatter_weight * m["chatter_tv"].mean()
+        if s.chatter_limit is not None:
+            j = j + s.penalty * jnp.maximum(m["chatter_tv"].mean() / s.chatter_limit - 1.0, 0.0) ** 2
+        return j
+
+    def _loss(self, u, idx):
+        return self.value(self._metrics(u, idx))
+
+
+def _optimiser(spec: TuneSpec, obj: Objective, train):
+    """(optax optimiser, jitted step (u, state) -> (u', state', J(u))) for `tune.optimiser`:
+    Adam with its rate decaying (cosine) to 1/20, so that the last steps settle instead of
+    oscillating; or L-BFGS with optax's zoom line search, for a deterministic objective (a fixed
+    training batch) whose valleys Adam's per-coordinate steps cross slowly."""
+    import optax
+
+    f = lambda u: obj._loss(u, train)  # noqa: E731
+    if spec.optimiser == "adam":
+        opt = optax.adam(optax.cosine_decay_schedule(spec.learning_rate, spec.steps, alpha=0.05))
+        vg = jax.value_and_grad(f)
+
+        def update(u, state):
+            j, g = vg(u)
+            upd, state = opt.update(g, state, u)
+            return optax.apply_updates(u, upd), state, j
+    else:
+        opt = optax.lbfgs()
+        vg = optax.value_and_grad_from_state(f)
+
+        def update(u, state):
+            j, g = vg(u, state=state)
+            upd, state = opt.update(g, state, u, value=j, grad=g, value_fn=f)
+            return optax.apply_updates(u, upd), state, j
+    return opt, jax.jit(update)
+
+
+def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
+         finish: Callable[[Path], object] | None = None) -> dict:
+    """Run every start of the [tune] table; write tune.json and tune.parquet to `out`, and what
+    `finish(folder)` adds before the folder is final (the CLI: the report)."""
+    exp = Experiment(cfg)
+    exp.design  # bad input fails here, before anything is written
+    base = exp.base_params()
+    spec = parse_tune(cfg, base)
+    sweep = {"random": (cfg.get("sweep") or {}).get("random", {}), "n_per_point": spec.train + spec.validate}
+    study = parse_study(dict(cfg, sweep=sweep), base) if sweep["random"] else Study((), (), sweep["n_per_point"], cfg["seed"])
+    if out is not None:
+        results.check_target(out, overwrite=overwrite)
+    train = jnp.arange(spec.train)
+    val = jnp.arange(spec.train, spec.train + spec.validate)
+    rows, runs = [], []
+    with jax.enable_x64(True), results.CompileClock() as clock:
+        obj = Objective(exp, study, spec)
+        loss = jax.jit(lambda u: obj._loss(u, train))
+        opt, update = _optimiser(spec, obj, train)
+        t0 = time.perf_counter()
+        for r in range(spec.n_runs):
+            u = jnp.asarray([p.to_u(p.starts[r]) for p in spec.params])
+            state = opt.init(u)
+            for k in range(spec.steps + 1):
+                if k < spec.steps:
+                    u_next, state, j = update(u, state)  # j: the training objective at u
+                else:
+                    j = loss(u)
+                mv = {n: np.asarray(v) for n, v in obj.metrics(u, val).items()}
+                jv = float(obj.value(mv))
+                xs = {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}
+                rows.append({"run": r, "step": k, **xs, "train_objective": float(j), "validation_objective": jv,
+                             "validation_rms_error": float(np.mean(mv["rms_error"])),
+                             "validation_chatter_tv": float(np.mean(mv["chatter_tv"]))})
+                if progress and (k % 10 == 0 or k == spec.steps):
+                    print(f"run {r + 1}/{spec.n_runs} step {k}/{spec.steps}: train {float(j):.4g}, "
+                          f"validation {jv:.4g}  " + " ".join(f"{kk} = {v:.4g}" for kk, v in xs.items()), file=stream)
+                if k < spec.steps:
+                    u = u_next
+            runs.append({"start": {p.key: p.starts[r] for p in spec.params}, "tuned": xs, "validation": {
+                n: float(np.mean(mv[n])) for n in FLOAT_METRICS} | {
+                "objective": jv, "objective_sem": float(np.std(mv[spec.objective], ddof=1) / math.sqrt(spec.validate))}})
+        tune_s = time.perf_counter() - t0
+        grid = _map(obj, spec, val) if spec.map else None
+    best = min(range(len(runs)), key=lambda i: runs[i]["validation"]["objective"])
+    res = dict(tuned=runs[best]["tuned"], best_run=best, runs=runs, objective=spec.objective,
+               chatter_weight=spec.chatter_weight, chatter_limit=spec.chatter_limit, penalty=spec.penalty,
+               train=spec.train, validate=spec.validate, steps=spec.steps, learning_rate=spec.learning_rate,
+               optimiser=OPTIMISERS[spec.optimiser], tune_seconds=tune_s, compile_seconds=clock.seconds,
+               simulation_steps=exp.n_steps,
+               params={p.key: dict(bounds=[p.lo, p.hi], scale="log" if p.log else "linear") for p in spec.params})
+    if grid is not None:  # the summary, and the map itself for the report's figure
+        res["map"] = grid["summary"] | {"axes": [a.tolist() for a in grid["axes"]], "objective": grid["J"].tolist()}
+    if out is not None:
+        _write(out, cfg, res, pd.DataFrame(rows), finish)
+    return res
+
+
+def _map(obj: Objective, spec: TuneSpec, val) -> dict:
+    """The validation objective on a map × map grid of the first two parameters (the others at
+    their best run's values are not needed: they stay at the grid's start values), and its best."""
+    p1, p2 = spec.params[:2]
+    n = spec.map
+    axes = [np.geomspace(p.lo, p.hi, n) if p.log else np.linspace(p.lo, p.hi, n) for p in (p1, p2)]
+    # grid values strictly inside the bounds (the scaled coordinate is open): nudge the ends inwards
+    axes = [np.clip(a, p.lo * (1 + 1e-9) + 1e-300, p.hi * (1 - 1e-9)) for a, p in zip(axes, (p1, p2))]
+    rest = [p.to_u(p.starts[0]) for p in spec.params[2:]]
+    t0 = time.perf_counter()
+    J = np.full((n, n), np.nan)
+    rms = np.full((n, n), np.nan)
+    for a, x1 in enumerate(axes[0]):
+        for b, x2 in enumerate(axes[1]):
+            u = jnp.asarray([p1.to_u(x1), p2.to_u(x2), *rest])
+            m = {k: np.asarray(v) for k, v in obj.metrics(u, val).items()}
+            J[a, b], rms[a, b] = float(obj.value(m)), float(np.mean(m["rms_error"]))
+    map_s = time.perf_counter() - t0
+    a, b = np.unravel_index(np.nanargmin(J), J.shape)
+    return dict(axes=axes, J=J, rms=rms, summary={
+        "size": n, p1.key: float(axes[0][a]), p2.key: float(axes[1][b]), "validation_objective": float(J[a, b]),
+        "validation_rms_error": float(rms[a, b]), "seconds": map_s, "simulations": int(n * n * len(val))})
+
+
+def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = results.make_staging(out)
+    results.claim(staging, "tune")
+    results.write_config(staging, cfg)
+    # run_seconds: the descent and the map without their compilation (which JAX does on first calls)
+    busy = res["tune_seconds"] + (res["map"]["seconds"] if "map" in res else 0.0)
+    results.write_json(staging / "meta.json", results.meta(
+        cfg, dtype="float64", kind="tune", scheme=cfg["solver"]["scheme"], steps=res["simulation_steps"],
+        compile_seconds=res["compile_seconds"], run_seconds=max(busy - res["compile_seconds"], 0.0)))
+    results.write_json(staging / "tune.json", res)
+    results.write_parquet(staging / "tune.parquet", path)
+    if finish is not None:
+        finish(staging)
+    results.claim(staging, "tune", [p.name for p in staging.iterdir() if p.is_file()])
+    results.replace_dir(staging, out)
+
+
+def toml_block(tuned: dict) -> str:
+    """The tuned observer as a TOML block ready to paste into an experiment file."""
+    lines = ["[observer]"]
+    by_key: dict = {}
+    for key, v in tuned.items():
+        m = _ELEMENT.match(key)
+        if m:
+            by_key.setdefault(m["base"].split(".", 1)[1], {})[int(m["idx"])] = v
+        else:
+            lines.append(f"{key.split('.', 1)[1]} = {v:.6g}")
+    for name, elems in by_key.items():
+        lines.append(f"{name} = [{', '.join(f'{elems[i]:.6g}' if i in elems else '…' for i in range(max(elems) + 1))}]"
+                     "   # elements not tuned: keep the config's")
+    return "\n".join(lines)
