@@ -13,21 +13,16 @@ that a results folder's config.toml reruns the same plant and refuses a file tha
 """
 from __future__ import annotations
 
-import hashlib
-import importlib
-import importlib.util
 import os
-import sys
-import traceback
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from smojax.model.examples import EXAMPLE_6_1, EXAMPLE_6_2
-from smojax.registry import ConfigError, Registry
+from smojax.registry import (ConfigError, Registry, import_source, is_file_target, relative_source, resolve_source,
+                             user_line)
 from smojax.model.system import Plant, PlantError, linear_system, where
 
 PLANTS = Registry("system.kind")
@@ -89,54 +84,20 @@ def split_ref(ref: str) -> tuple[str, str]:
     return target, attr
 
 
-def is_file_ref(target: str) -> bool:
-    return target.endswith(".py") or "/" in target or os.sep in target
-
-
 def resolve_ref(ref: str, base: Path | None) -> tuple[str, str | None]:
     """(reference with an absolute file path, its SHA-256) for a file reference relative to `base`
     (the config file's folder; the current folder if None); a module reference stays as written, with
     the hash of its source file where it has one."""
     target, attr = split_ref(ref)
-    if is_file_ref(target):
-        path = Path(target).expanduser()
-        if not path.is_absolute():
-            path = (base or Path.cwd()) / path
-        path = Path(os.path.normpath(path.absolute()))
-        if not path.is_file():
-            rel = f" (resolved relative to the config file's folder {base})" if base and not Path(target).is_absolute() else ""
-            raise ConfigError(f"system.model = {ref!r}: plant file {str(path)!r} does not exist{rel}; fix the "
-                              "path (a file path is relative to the config file)")
-        return f"{path}:{attr}", file_hash(path)
-    spec = _find_spec(target, ref)
-    origin = spec.origin if spec and spec.origin and Path(spec.origin).is_file() else None
-    return ref, file_hash(Path(origin)) if origin else None
-
-
-def _find_spec(target, ref):
-    try:
-        spec = importlib.util.find_spec(target)
-    except (ImportError, ValueError) as exc:
-        spec, why = None, f" ({exc})"
-    else:
-        why = ""
-    if spec is None:
-        raise ConfigError(f"system.model = {ref!r}: no module {target!r} can be imported{why}; give a file "
-                          "path ending in .py (relative to the config file) or an importable module")
-    return spec
-
-
-def file_hash(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    target, digest = resolve_source(target, base, f"system.model = {ref!r}", "plant")
+    return f"{target}:{attr}", digest
 
 
 def relative_ref(ref: str, folder: Path) -> str:
     """A file reference rewritten relative to `folder` (where a config.toml that names it is written),
     so that the results folder can be moved with the repository; module references are unchanged."""
     target, attr = split_ref(ref)
-    if not is_file_ref(target) or not Path(target).is_absolute():
-        return ref
-    return f"{os.path.relpath(target, Path(folder).absolute())}:{attr}"
+    return f"{relative_source(target, folder)}:{attr}"
 
 
 def load_model(ref: str) -> Plant:
@@ -157,7 +118,7 @@ def load_model(ref: str) -> Plant:
             plant = obj()
         except Exception as exc:  # noqa: BLE001  (user code)
             raise PlantError(f"system.model = {ref!r}: the factory {where(obj)} raised {type(exc).__name__}: "
-                             f"{exc}{_user_line(exc, shown)}; fix it so that {attr}() returns a smojax.Plant") from None
+                             f"{exc}{user_line(exc, shown)}; fix it so that {attr}() returns a smojax.Plant") from None
         if not isinstance(plant, Plant):
             raise PlantError(f"system.model = {ref!r}: {where(obj)} returned {type(plant).__name__}, not a "
                              "smojax.Plant; return Plant(name=…, A=…, …)")
@@ -169,42 +130,8 @@ def load_model(ref: str) -> Plant:
     return plant.replace(doc=doc, source=plant.source or shown)
 
 
-def _user_line(exc, shown) -> str:
-    frames = [f for f in traceback.extract_tb(exc.__traceback__) if "smojax" not in Path(f.filename).parts[-2:-1]]
-    return f" (at {frames[-1].filename}, line {frames[-1].lineno})" if frames else ""
-
-
-@lru_cache(maxsize=32)
-def _import_file(path: str, digest: str):
-    name = f"smojax_plant_{Path(path).stem}_{digest[:12]}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    try:
-        spec.loader.exec_module(mod)
-    except BaseException:
-        sys.modules.pop(name, None)
-        raise
-    return mod
-
-
 def _import(target: str, ref: str):
-    if is_file_ref(target):
-        path = Path(target)
-        if not path.is_file():
-            raise ConfigError(f"system.model = {ref!r}: plant file {target!r} does not exist; fix the path")
-        shown = str(path)
-        try:
-            return _import_file(str(path), file_hash(path)), shown
-        except Exception as exc:  # noqa: BLE001  (user code)
-            raise PlantError(f"system.model = {ref!r}: importing the plant file {shown} raised "
-                             f"{type(exc).__name__}: {exc}{_user_line(exc, shown)}; fix the file") from None
-    try:
-        mod = importlib.import_module(target)
-    except Exception as exc:  # noqa: BLE001
-        raise PlantError(f"system.model = {ref!r}: importing module {target!r} raised {type(exc).__name__}: "
-                         f"{exc}; fix the module or the reference") from None
-    return mod, getattr(mod, "__file__", None) or target
+    return import_source(target, f"system.model = {ref!r}", "plant", error=PlantError)
 
 
 def describe(cfg: dict) -> dict:
@@ -217,6 +144,6 @@ def describe(cfg: dict) -> dict:
         out["source"] = os.path.relpath(out["source"])
     if s.get("model"):  # named from the current folder (the repository root for the shipped studies)
         target, attr = split_ref(s["model"])
-        shown = os.path.relpath(target) if is_file_ref(target) and Path(target).is_absolute() else target
+        shown = os.path.relpath(target) if is_file_target(target) and Path(target).is_absolute() else target
         out.update(model=f"{shown}:{attr}", model_sha256=s.get("model_sha256"))
     return out
