@@ -65,7 +65,13 @@ def study_file(tmp_path_factory) -> Path:
 def reference(study_file, tmp_path_factory):
     """The study in one chunk of 12 (one device): the table every other layout must reproduce."""
     out = tmp_path_factory.mktemp("ref") / "out"
-    return run_sweep(load(study_file), out, chunk_size=N, progress=False, stream=io.StringIO())
+    t0 = time.perf_counter()
+    res = run_sweep(load(study_file), out, chunk_size=N, progress=False, stream=io.StringIO())
+    WALL["reference"] = time.perf_counter() - t0
+    return res
+
+
+WALL = {}  # seconds measured around the reference study's run_sweep call
 
 
 def test_table_contract(reference):
@@ -84,7 +90,7 @@ def test_table_contract(reference):
         "observer.delta3": "log", "observer.rho1": "list"}
     assert m["m1"] == pytest.approx(15.0) and m["stability_limit"] == pytest.approx(2.7852935634, rel=1e-9) and m["gamma2"] == 1.0
     assert m["random"]["system.physical.c"] == {"normal": [1.0, 0.1], "relative": True}
-    assert m["compile_seconds"] > 0 and m["run_seconds"] > 0 and m["samples_per_second"] > 0
+    assert m == json.loads((reference.out / "meta.json").read_text())  # what it returns is what it wrote
     # the saved config is valid TOML that loads back to the same study
     again = plan(load(reference.out / "config.toml"))
     assert [d.key for d in again.study.dims] == list(s.columns[2:8])
@@ -95,20 +101,64 @@ def test_meta_keeps_the_step_count_and_timings(reference):
     """meta.json on disk, as benchmarks and reports read it: time steps, compile and run seconds."""
     m = json.loads((reference.out / "meta.json").read_text())
     assert set(TIMING_KEYS) <= set(m)
-    assert m["steps"] == 3000 and m["compile_seconds"] > 0 and m["run_seconds"] > 0  # 0.6 s at dt = 2e-4
+    assert m["steps"] == 3000 == round(m["t_final"] / m["dt"])  # 0.6 s at dt = 2e-4
+    # one session computed everything; compiling and running are parts of the call's wall time
+    [session] = m["sessions"]
+    assert session["chunks"] == 1 and session["samples"] == N == m["samples_computed"]
+    assert session["compile_seconds"] == m["compile_seconds"] and session["run_seconds"] == m["run_seconds"]
+    assert 0 < m["compile_seconds"] and 0 < m["run_seconds"]
+    assert m["compile_seconds"] + m["run_seconds"] <= WALL["reference"]
+    assert m["samples_per_second"] == pytest.approx(N / m["run_seconds"], rel=1e-12)
+    assert m["sample_steps_per_second"] == pytest.approx(N * 3000 / m["run_seconds"], rel=1e-12)
+
+
+def _quantile(v, q):
+    """The q-quantile by linear interpolation between order statistics (position (n − 1)q, NumPy's
+    and pandas' default rule), worked out here from the sorted values."""
+    v = np.sort(v)
+    h = (len(v) - 1) * q
+    lo = int(np.floor(h))
+    return v[lo] + (h - lo) * (v[min(lo + 1, len(v) - 1)] - v[lo])
+
+
+def _summary_by_hand(s: pd.DataFrame) -> dict:
+    """{grid_point: {column: value}}: n_samples, diverged_fraction and, over the non-diverged finite
+    values of each metric, mean, std (ddof 1), p5, p50, p95."""
+    out = {}
+    for g, rows in s.groupby("grid_point"):
+        r = {"n_samples": len(rows), "diverged_fraction": float(np.count_nonzero(rows["diverged"])) / len(rows)}
+        for m in FLOAT_METRICS:
+            v = rows.loc[~rows["diverged"], m].to_numpy(np.float64)
+            v = v[np.isfinite(v)]
+            mean = v.sum() / len(v)
+            r.update({f"{m}_mean": mean, f"{m}_std": np.sqrt(((v - mean) ** 2).sum() / (len(v) - 1)),
+                      **{f"{m}_p{k}": _quantile(v, k / 100) for k in (5, 50, 95)}})
+        out[g] = r
+    return out
+
+
+def _assert_summary_by_hand(summ: pd.DataFrame, samples: pd.DataFrame):
+    want = _summary_by_hand(samples)
+    assert summ["grid_point"].tolist() == sorted(want)
+    for _, r in summ.iterrows():
+        w = want[r["grid_point"]]
+        assert r["n_samples"] == w["n_samples"] and r["diverged_fraction"] == w["diverged_fraction"]
+        for k, v in w.items():
+            np.testing.assert_allclose(r[k], v, rtol=1e-12, err_msg=k)
+
+
+def test_quantile_rule_by_hand():
+    v = np.array([3.0, 1.0, 2.0])  # sorted 1, 2, 3: positions 0.1, 1, 1.9
+    assert [_quantile(v, q) for q in (0.05, 0.5, 0.95)] == pytest.approx([1.1, 2.0, 2.9], rel=1e-15)
 
 
 def test_summary_matches_samples(reference):
     s, summ = reference.samples, pd.read_csv(reference.out / "summary.csv")
     assert list(summ.columns[:5]) == ["grid_point", "observer.delta3", "observer.rho1", "n_samples",
                                       "diverged_fraction"]
-    for g, rows in s.groupby("grid_point"):
-        r = summ.loc[summ["grid_point"] == g].iloc[0]
-        assert r["n_samples"] == len(rows) and r["diverged_fraction"] == rows["diverged"].mean()
-        for m in FLOAT_METRICS:
-            v = rows.loc[~rows["diverged"], m].dropna().to_numpy()
-            np.testing.assert_allclose([r[f"{m}_mean"], r[f"{m}_std"], r[f"{m}_p5"], r[f"{m}_p50"], r[f"{m}_p95"]],
-                                       [v.mean(), v.std(ddof=1), *np.percentile(v, [5, 50, 95])], rtol=1e-12)
+    np.testing.assert_allclose(summ["observer.delta3"], [0.01, 0.01, 0.1, 0.1])
+    np.testing.assert_allclose(summ["observer.rho1"], [5.0, 10.0, 5.0, 10.0])
+    _assert_summary_by_hand(summ, s)
 
 
 def test_same_rows_whatever_the_chunk_size(study_file, reference, tmp_path):
@@ -197,6 +247,9 @@ def test_diverging_samples_are_flagged_and_the_rest_finish(tmp_path):
     assert s.loc[1, list(FLOAT_METRICS)].isna().all() and np.isfinite(s.loc[[0, 2], "rms_error"]).all()
     assert res.summary["diverged_fraction"].tolist() == [0.0, 1.0, 0.0] and res.meta["n_diverged"] == 1
     assert np.isnan(res.summary.loc[1, "rms_error_mean"])
+    for g in (0, 2):  # one sample per point: every statistic but the std is its value
+        for stat in ("mean", "p5", "p50", "p95"):
+            assert res.summary.loc[g, f"rms_error_{stat}"] == s.loc[g, "rms_error"]
     assert res.summary["n_samples"].tolist() == [1, 1, 1] and res.summary["rms_error_std"].isna().all()  # ddof 1
 
 
@@ -215,6 +268,7 @@ def test_report_rebuilds_the_sweeps_summary(reference, tmp_path):
     _, summary, grid_keys = sweep_tables(read_folder(out))
     assert grid_keys == ["observer.delta3", "observer.rho1"]
     pd.testing.assert_frame_equal(summary, reference.summary, check_exact=True)
+    _assert_summary_by_hand(summary, reference.samples)
     written = pd.read_csv(reference.out / "summary.csv")
     assert list(written.columns) == list(summary.columns)
     pd.testing.assert_frame_equal(written, summary, check_exact=False, rtol=1e-15, atol=0)
