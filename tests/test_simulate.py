@@ -1,11 +1,14 @@
 """The scanned plant + observer: paper figures, scheme agreement, vectorisation, injections, signals."""
 import dataclasses
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from scipy.integrate import solve_ivp
 
 from smojax import Experiment, load_config
 from smojax.dynamics import injection
@@ -21,19 +24,101 @@ def _metrics(path, **over):
     return {k: float(v) for k, v in m.items()}
 
 
-def test_example_61_fault1_semi_implicit_dt_1e3():
-    """RMS of f̂ − f over 4 s ≤ t ≤ 12 s with the semi-implicit scheme at dt = 1e-3 (measured 8.1648e-4;
-    8.2255e-4 at dt = 2.5e-4)."""
-    m = _metrics("ex61_fault1.toml", **{"solver.t_final": 12.0})
+RHO, DELTA = (10.0, 10.0), (0.01, 0.1)  # ρ₁ ρ₂ δ₃ δ₄ of experiments/paper/ex61_fault1.toml
+
+
+def _ex61_injections(y):
+    """w₁, w₂ of (6.7) and e₁ = v₁ − C̄₁₁ẑ₁, e₂ = v₂ − ẑ₃ for y = (x, ẑ) (F₁ = 1, F₂ = −7)."""
+    x1, x2, x3, z1, z2, z3 = y
+    e1, e2 = (x2 - x3) - z2, x3 - z3
+    s1, s2 = -e1, 7.0 * e2
+    return -RHO[0] * s1 / (abs(s1) + DELTA[0]), -RHO[1] * s2 / (abs(s2) + DELTA[1]), e1, e2
+
+
+def _ex61_rhs(t, y, fault_on):
+    """Example 6.1 (6.1)–(6.3) and its observer (6.7), worked by hand from the paper's matrices: T of
+    (3.7) with D = [0 1 1]ᵀ gives z = (x₁, x₂ − x₃, x₃) and S = [1 −1; 0 1] gives v = (y₁ − y₂, y₂), so
+    Ā = [0 1 0.1; 5 −2 0; −0.1 0 −1], B̄ = [1 0 1]ᵀ, Ē = [5 15 −14]ᵀ, C̄₁₁ = [0 1], C̄₂₂ = 1, and
+    f̄ = T f(T⁻¹ẑ) = [−0.2(ẑ₂ + ẑ₃), 0.2|ẑ₁ + ẑ₂ + ẑ₃|, 0.5 sin ẑ₃]."""
+    x1, x2, x3, z1, z2, z3 = y
+    u = 0.5 * math.sin(t) - 15.0 * x2
+    fa = math.sin(u) if fault_on else 0.0
+    d = 4.0 * math.sin(5.0 * t) + math.sin(50.0 * t)
+    s3 = 0.5 * math.sin(x3)
+    w1, w2, e1, e2 = _ex61_injections(y)
+    return [x2 - 0.9 * x3 - 0.2 * x2 + u + 5.0 * fa,
+            4.9 * x1 - 2.0 * x2 + x3 + 0.2 * abs(x1 + x2) + s3 + u + fa + d,
+            -0.1 * x1 - x3 + s3 + u - 14.0 * fa + d,
+            z2 + 0.1 * z3 - 0.2 * (z2 + z3) + u + 5.0 * w1 + 6.0 * e1,
+            5.0 * z1 - 2.0 * z2 + 0.2 * abs(z1 + z2 + z3) + 15.0 * w1 + 8.0 * e1,
+            -0.1 * z1 - z3 + 0.5 * math.sin(z3) + u - 14.0 * w2 + e2]
+
+
+@functools.lru_cache(maxsize=1)
+def _ex61_exact():
+    """The reference: `solve_ivp` (LSODA, rtol 1e-10) of the hand-worked ODE, in two pieces at the
+    fault's onset t₀ = 2 s (1.2 s). Returns the solution on [0, 2] and on [2, 12] (dense) and its RMS
+    of w₁ − f_a over [4, 12] s sampled every 1e-3 s (8.22924e-4; 8.22927e-4 at rtol 1e-9)."""
+    tol = dict(method="LSODA", rtol=1e-10, atol=1e-12, dense_output=True)
+    before = solve_ivp(_ex61_rhs, (0.0, 2.0), [-1.0, 0.0, 3.0, 0.0, 0.0, 0.0], args=(False,), **tol)
+    after = solve_ivp(_ex61_rhs, (2.0, 12.0), before.y[:, -1], args=(True,), **tol)
+    t = np.linspace(4.0, 12.0, 8001)
+    y = after.sol(t)
+    w1 = np.array([_ex61_injections(yi)[0] for yi in y.T])
+    rms = float(np.sqrt(np.mean((w1 - np.sin(0.5 * np.sin(t) - 15.0 * y[1])) ** 2)))
+    return before.sol, after.sol, rms
+
+
+@pytest.fixture(scope="module")
+def ex61_semi_implicit():
+    return simulate_run(Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.t_final": 12.0})))
+
+
+def test_example_61_fault1_semi_implicit_dt_1e3(ex61_semi_implicit):
+    """RMS of f̂ − f over 4 s ≤ t ≤ 12 s with the semi-implicit scheme at dt = 1e-3 against the
+    hand-worked ODE solved by `solve_ivp`: 0.8 % below it (measured; 0.05 % at dt = 2.5e-4)."""
+    m, df, _ = ex61_semi_implicit
+    _, after, rms = _ex61_exact()
+    assert abs(m["rms_error"] - rms) < 0.015 * rms
+    # f̂ of the held injection reconstructs the fault over its step: it is w₁ at the step's middle
+    t = df.t.to_numpy()
+    late = t >= 4.0
+    w1 = np.array([_ex61_injections(y)[0] for y in after(t[late] + 5e-4).T])
+    err = df["fault_hat"].to_numpy()[late] - w1
+    assert np.sqrt(np.mean(err ** 2)) < 1.5e-4 and np.abs(err).max() < 6e-4  # measured 6.1e-5, 2.9e-4
+    # regression pins (this code, semi-implicit, dt = 1e-3, 12 s horizon), not references
     assert_allclose(m["rms_error"], 8.164821715872873e-4, rtol=1e-6)
     assert_allclose(m["chatter_tv"], 2.503457790940404e-2, rtol=1e-6)
     assert m["diverged"] == 0.0
 
 
+def test_example_61_plant_before_the_fault_is_the_ode_solution(ex61_semi_implicit):
+    """The plant's RK4 step at dt = 1e-3 against `solve_ivp` of the hand-worked ODE (measured 3.4e-10)."""
+    _, df, _ = ex61_semi_implicit
+    before, _, _ = _ex61_exact()
+    t = df.t.to_numpy()
+    on = t < 2.0
+    assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], before(t[on])[:3].T, rtol=0, atol=1e-8)
+    assert_allclose(df[["z1_hat", "z2_hat", "z3_hat"]].to_numpy()[t == 1.0][0], before(1.0)[3:], rtol=0, atol=5e-3)
+
+
+@pytest.mark.xfail(strict=True, reason="fault onset on the step grid: the RK4 stage at the end of the step "
+                   "[t0 − dt, t0] already reads f_a (t ≥ t0), so x(t0) is off by about dt/6·|E|·|f_a(t0)| "
+                   "(6.8e-4 in x3 at dt = 1e-3, still 4e-5 at t = 3 s) against the ODE whose fault starts at t0")
+def test_example_61_plant_after_the_fault_onset_is_the_ode_solution(ex61_semi_implicit):
+    _, df, _ = ex61_semi_implicit
+    _, after, _ = _ex61_exact()
+    t = df.t.to_numpy()
+    on = t >= 2.0
+    assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], after(t[on])[:3].T, rtol=0, atol=1e-6)
+
+
 def test_example_61_fault1_rk4_dt_1e4():
-    """The same with RK4 at dt = 1e-4, below its stability limit of 1.86e-4 (measured 8.2299e-4)."""
+    """The same with RK4 at dt = 1e-4, below its stability limit of 1.86e-4: the ODE's RMS to 8e-5
+    (measured; the fault is read at the step points, the reference every 1e-3 s)."""
     m = _metrics("ex61_fault1.toml", **{"solver.t_final": 12.0, "solver.scheme": "rk4", "solver.dt": 1e-4})
-    assert_allclose(m["rms_error"], 8.229934865705066e-4, rtol=1e-6)
+    assert abs(m["rms_error"] - _ex61_exact()[2]) < 5e-4 * _ex61_exact()[2]
+    assert_allclose(m["rms_error"], 8.229934865705066e-4, rtol=1e-6)  # regression pin (this code, rk4, dt = 1e-4)
 
 
 def test_rk4_past_its_stability_limit_is_an_artefact():
