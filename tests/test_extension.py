@@ -132,7 +132,7 @@ def test_unknown_names_are_refused_with_the_valid_ones(tmp_path, capsys, command
 
 def test_a_stability_warning_names_the_scheme_limit():
     exp = Experiment(load_config(EX61, {"solver.scheme": "euler"}))
-    w = stability_warning("euler", exp.design, exp.decoupled, 1e-3)
+    w = stability_warning("euler", exp.design, exp.decoupled, 1e-3).text()
     assert "|λ|dt < 2:" in w and "semi_implicit" in w
     assert stability_warning("semi_implicit", exp.design, exp.decoupled, 1e-3) is None
 

@@ -211,12 +211,12 @@ class Experiment:
             w = stability_warning("euler", self.design, self.decoupled, obs["sample_period"])
             if w is None:
                 return None
-            head = w.split(": ", 1)[1].split(". ")[0].replace("dt·", "Ts·")
             return (f"the sampled observer's '{obs['discretisation']}' update at Ts = {obs['sample_period']:g} is "
-                    f"past the explicit limit |λ|Ts < 2 ({head}): it chatters at the sample rate; use a "
-                    "shorter Ts or observer.discretisation = \"implicit\".")
-        return (stability_warning(self.cfg["solver"]["scheme"], self.design, self.decoupled,
-                                  self.grid.largest_step(self.cfg["solver"]["dt"])) or self.jump_warning())
+                    f"past the explicit limit |λ|Ts < {w.limit:.4g} ({w.ratios('Ts')}): it chatters at the sample "
+                    "rate; use a shorter Ts or observer.discretisation = \"implicit\".")
+        w = stability_warning(self.cfg["solver"]["scheme"], self.design, self.decoupled,
+                              self.grid.largest_step(self.cfg["solver"]["dt"]))
+        return self.jump_warning() if w is None else w.text()
 
     def jump_warning(self) -> str | None:
         """A held or quantised measurement jumps, and every jump kicks the boundary-layer mode, whose

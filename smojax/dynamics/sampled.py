@@ -6,7 +6,8 @@ observer (4.2)–(4.3) takes one step of length Ts from the measurement v_j = S 
 of the registered discretisations (`DISCRETISATIONS`, `observer.discretisation`):
 
 * euler:        ẑ_{j+1} = ẑ_j + Ts·ż̂(ẑ_j, v_j, w(σ_j)), the injection evaluated explicitly at σ_j;
-                past Ts·|λ| = 2 of the boundary-layer mode it chatters at the sample rate.
+                past Euler's limit Ts·|λ| = 2 of the boundary-layer mode (`EXPLICIT_LIMIT`) it chatters
+                at the sample rate.
 * implicit:     ẑ_{j+1} = ẑ⁰ + Ts·Ē w with ẑ⁰ the Euler step without injection and w solved from
                 σ_{j+1} = F(C̄ẑ_{j+1} − v_j) = r + m·w(σ_{j+1}) (r = σ(ẑ⁰, v_j), m = Ts·FC̄Ē): the
                 implicit discretisation of a sliding mode (Acary and Brogliato), which does not
@@ -28,10 +29,13 @@ import jax.numpy as jnp
 import jax.scipy.linalg
 
 from smojax.dynamics.observer import observer_rhs, sigmas
+from smojax.dynamics.schemes import EULER, sliding_gains
 from smojax.registry import ConfigError, Registry
 
 DISCRETISATIONS = Registry("observer.discretisation")
-IMPLEMENTATIONS = ("continuous", "sampled")
+IMPLEMENTATIONS = ("continuous", "sampled")  # observer.implementation (the config schema reads it)
+# Ts·|λ| bound of an update that evaluates the injection once per sample (forward Euler's tableau)
+EXPLICIT_LIMIT = EULER.real_stability_limit()
 
 
 def linear_part(design, dec):
@@ -49,7 +53,7 @@ class Discretisation:
     name: str
     summary: str
     needs_implicit: bool = False
-    stability_limit: float | None = 2.0  # of Ts·|λ| of the boundary-layer mode (None: none)
+    stability_limit: float | None = EXPLICIT_LIMIT  # of Ts·|λ| of the boundary-layer mode (None: none)
 
     def prepare(self, design, dec, Ts):
         return ()
@@ -99,8 +103,7 @@ class _Implicit(Discretisation):
         z0 = zh + Ts * observer_rhs(design, dec, fbar, zh, v, u, 0.0, 0.0)
         s = sigmas(design, dec, zh, v)
         r1, r2 = sigmas(design, dec, z0, v)
-        m1 = Ts * (design.F1 @ dec.C11 @ dec.E1)[0]
-        m2 = Ts * (design.F2 @ dec.C22 @ dec.E2)[0]
+        m1, m2 = (Ts * m for m in sliding_gains(design, dec))
         w1, q1 = law.implicit(r1, m1, design.injection_params(0), q[0], Ts)
         w2, q2 = law.implicit(r2, m2, design.injection_params(1), q[1], Ts)
         E = jnp.concatenate([dec.E1 * w1, dec.E2 * w2])

@@ -50,6 +50,10 @@ class ButcherTableau:
             raise ValueError("ButcherTableau: c, b of length s and a of rows 0, 1, …, s−1 entries")
         if not math.isclose(sum(self.b), 1.0):
             raise ValueError("ButcherTableau: the weights b must sum to 1 (consistency)")
+        rows = [math.fsum(r) for r in self.a]
+        if not np.allclose(rows, self.c, rtol=0.0, atol=1e-12):
+            raise ValueError(f"ButcherTableau: each node cᵢ must be the sum of row i of a (the stage's time), "
+                             f"got c = {tuple(self.c)} and row sums {tuple(rows)}")
 
     @property
     def stages(self) -> int:
@@ -124,7 +128,8 @@ class Scheme:
     """An explicit Runge–Kutta scheme. `held_injection`: the injections are held over the step and
     solved at its end (semi-implicit) instead of being evaluated at every stage. `imex`: an
     implicit–explicit pair whose implicit part takes the injections (then `tableau` is its explicit
-    part, which integrates the plant)."""
+    part, which integrates the plant). `order`: its tableau's order p, the error O(dtᵖ) of plant and
+    observer while no injection acts (`injection_order` with it)."""
 
     name: str
     tableau: ButcherTableau
@@ -132,6 +137,13 @@ class Scheme:
     held_injection: bool = False
     differentiable: bool = True  # its step has gradients (`smojax tune` refuses a scheme without)
     imex: AdditiveTableau | None = None
+
+    @property
+    def injection_order(self) -> int:
+        """The order in dt of a run while the injections act, what the convergence check reads its
+        ratio of changes against (≈ 2ᵖ): a held injection makes the sliding motion first order in
+        dt; otherwise the scheme's `order`."""
+        return 1 if self.held_injection else self.order
 
     @cached_property
     def explicit_limit(self) -> float:
@@ -176,11 +188,14 @@ SCHEMES.register(Scheme("heun", HEUN, order=2))
 SCHEMES.register(Scheme("euler", EULER, order=1))
 
 
-def sliding_gains(design, dec) -> tuple[float, float]:
-    """m₁ = F₁C̄₁₁Ē₁ and m₂ = F₂C̄₂₂Ē₂: how strongly each injection moves its σ (= ĒᵀPĒ > 0 under (4.8))."""
-    m1 = float(np.asarray(design.F1 @ dec.C11 @ dec.E1).squeeze())
-    m2 = float(np.asarray(design.F2 @ dec.C22 @ dec.E2).squeeze())
-    return m1, m2
+def sliding_gains(design, dec, E=None):
+    """(m₁, m₂), mᵢ = FᵢC̄ᵢᵢEᵢ: how strongly the injection wᵢ moves σᵢ. E = None: Eᵢ = Ēᵢ, the
+    direction wᵢ enters ż in (4.2)–(4.3), so m₁ = F₁C̄₁₁Ē₁ (= Ē₁ᵀP₁Ē₁ > 0 under (4.8)); else E, (2, n),
+    is what w₁ and w₂ move ẑ by (the held injections' J = ∂ẑ⁺/∂w over a step ≈ dt·Ē), each read on its
+    own block. NumPy or JAX arrays; elementwise products and a sum, so the scanned step fuses it."""
+    n1 = dec.n1
+    E1, E2 = (dec.E1, dec.E2) if E is None else (E[0, :n1], E[1, n1:])
+    return ((design.F1[0][:, None] * dec.C11 * E1).sum(), (design.F2[0][:, None] * dec.C22 * E2).sum())
 
 
 def boundary_layer_ratio(dt, m, rho, delta, law="smooth"):
@@ -204,18 +219,61 @@ def stability_ratio(design, dec, dt, rho1=None, delta3=None, rho2=None, delta4=N
     return r1, r2
 
 
-def stability_warning(scheme_name: str, design, dec, dt, **kw) -> str | None:
-    """A warning text when the scheme's dt is past its stability limit under the design's law."""
+# the two boundary-layer modes and the formula of each one's |λ|/(its step) under the paper's law
+MODES = (("σ₁", "ρ₁m₁/δ₃"), ("σ₂", "ρ₂m₂/δ₄"))
+
+
+def implicit_alternative(scheme_name: str, law) -> str | None:
+    """The first registered scheme other than `scheme_name` that solves `law` implicitly (so that
+    ρ/δ sets no limit on dt) and accepts it (`Scheme.check_law`); None where there is none."""
+    law = INJECTIONS[law] if isinstance(law, str) else law
+    for s in SCHEMES.values():
+        if s.name == scheme_name or not s.implicit_for(law):
+            continue
+        try:
+            s.check_law(law)
+        except ValueError:
+            continue
+        return s.name
+    return None
+
+
+@dataclass(frozen=True)
+class StabilityWarning:
+    """An explicit step past its stability limit: `scheme` at `step` (dt), the limit of |λ|·step,
+    `past` = ((mode, formula, ratio), …) for the boundary-layer modes past it (`MODES`), the largest
+    stable step and `alternative`, a registered scheme that solves the injection implicitly (None:
+    none does for this law). Each caller words it for what steps (`text`, or its own)."""
+
+    scheme: str
+    step: float
+    limit: float
+    past: tuple
+    stable_step: float
+    alternative: str | None
+
+    def ratios(self, step_name: str = "dt") -> str:
+        """"σ₁: dt·ρ₁m₁/δ₃ = 15, …" for the modes past the limit."""
+        return ", ".join(f"{mode}: {step_name}·{formula} = {r:.3g}" for mode, formula, r in self.past)
+
+    def text(self) -> str:
+        advice = (f" or solver.scheme = \"{self.alternative}\"" if self.alternative is not None
+                  else " (no registered scheme solves this injection law implicitly)")
+        return (f"{self.scheme} at dt = {self.step:g} is past its stability limit |λ|dt < {self.limit:.4g}: "
+                f"{self.ratios()}. The boundary-layer mode chatters numerically and the reconstruction is an "
+                f"artefact of the integrator; use dt < {self.stable_step:.3g}{advice}.")
+
+
+def stability_warning(scheme_name: str, design, dec, dt, **kw) -> StabilityWarning | None:
+    """The scheme's step dt past its stability limit under the design's law (None: it is not)."""
     scheme = SCHEMES[scheme_name]
-    lim = scheme.stability_limit(INJECTIONS[design.injection])
+    law = INJECTIONS[design.injection]
+    lim = scheme.stability_limit(law)
     if lim is None:
         return None
-    r1, r2 = (float(np.max(r)) for r in stability_ratio(design, dec, dt, **kw))
-    bad = [(name, r) for name, r in (("σ₁: dt·ρ₁m₁/δ₃", r1), ("σ₂: dt·ρ₂m₂/δ₄", r2)) if r > lim]
-    if not bad:
+    r = [float(np.max(x)) for x in stability_ratio(design, dec, dt, **kw)]
+    past = tuple((mode, formula, ri) for (mode, formula), ri in zip(MODES, r) if ri > lim)
+    if not past:
         return None
-    worst = max(r1, r2)
-    return (f"{scheme_name} at dt = {dt:g} is past its stability limit |λ|dt < {lim:.4g}: "
-            + ", ".join(f"{name} = {r:.3g}" for name, r in bad)
-            + f". The boundary-layer mode chatters numerically and the reconstruction is an artefact "
-              f"of the integrator; use dt < {dt * lim / worst:.3g} or solver.scheme = \"semi_implicit\".")
+    return StabilityWarning(scheme=scheme_name, step=float(dt), limit=lim, past=past,
+                            stable_step=float(dt) * lim / max(r), alternative=implicit_alternative(scheme_name, law))

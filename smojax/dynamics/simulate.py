@@ -34,7 +34,7 @@ from smojax.model.decoupling import Decoupled
 from smojax.dynamics.metrics import MetricSpec
 from smojax.dynamics.observer import observer_rhs, sigmas
 from smojax.dynamics.sampled import DISCRETISATIONS, IMPLEMENTATIONS, Discretisation
-from smojax.dynamics.schemes import SCHEMES, ButcherTableau, Scheme
+from smojax.dynamics.schemes import SCHEMES, ButcherTableau, Scheme, sliding_gains
 from smojax.numerics.smallmat import materialize, matvec as mv, once
 from smojax.model.system import System
 from smojax.dynamics.timegrid import GRIDS, StepGrid
@@ -205,7 +205,7 @@ def _advance(model: Model, params, state: State, k, t, dt, v_end):
     fbar = lambda z: _fbar(model, t, z, stages[0].u)  # noqa: E731
     GE = jax.vmap(lambda e: jax.jvp(fbar, (state.zhat,), (e,))[1])(held["E"])
     J = held["J"][model.grid.slot(k)] + (sum(b * c for b, c in zip(scheme.tableau.b, scheme.tableau.c)) * dt * dt) * GE
-    m1, m2 = _sliding_gains(des, dec, J)
+    m1, m2 = sliding_gains(des, dec, J)  # mᵢ = FᵢC̄ᵢᵢJᵢ ≈ dt·FᵢC̄ᵢᵢĒᵢ
     r1, r2 = sigmas(des, dec, zh0, v_end(x1))
     w1, q1 = law.implicit(r1, m1, g1, q1, dt)
     w2, q2 = law.implicit(r2, m2, g2, q2, dt)
@@ -317,12 +317,6 @@ def step(state: State, k, params, model: Model) -> tuple[State, dict]:
     return new, dict(out, t=t, x=x, zhat=zh)
 
 
-def _sliding_gains(des, dec: Decoupled, J):
-    """(m₁, m₂): mᵢ = Fᵢ C̄ᵢᵢ Jᵢ, how much the held wᵢ moves σᵢ over the step (≈ dt·FᵢC̄ᵢᵢĒᵢ)."""
-    n1 = dec.n1
-    return mv(des.F1, mv(dec.C11, J[0, :n1]))[0], mv(des.F2, mv(dec.C22, J[1, n1:]))[0]
-
-
 def held_injection_gain(dec: Decoupled, des, tableau: ButcherTableau, dt) -> dict:
     """The semi-implicit step's per-sample constants: J = ∂ẑ⁺/∂w of one step of the observer's
     linear part ż = M z + Ē w with w = (w₁, w₂) held (f̄, v and u at 0), i.e. the tableau from z = 0
@@ -362,7 +356,7 @@ def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: 
     held = None
     if sch.imex is not None:  # the directions Ē and the sliding gains m = FC̄Ē of the two injections
         E = injection_directions(dec_t)
-        held = dict(E=E, m=_sliding_gains(des, dec_t, E))
+        held = dict(E=E, m=sliding_gains(des, dec_t, E))
     elif sch.implicit_for(des.law):  # J for each distinct step length of the grid
         gains = [held_injection_gain(dec_t, des, sch.tableau, h) for h in grid.step_lengths(params["dt"])]
         held = dict(J=jnp.stack([g["J"] for g in gains]), E=gains[0]["E"])

@@ -34,7 +34,7 @@ from smojax.report.plots import save_png
 from smojax.report.doc import Doc
 from smojax.report.folder import (Folder, config_value, describe_study, describe_system, devices, missing_section,
                             read_sweep_tables, seconds, study_name, versions)
-from smojax.dynamics.schemes import boundary_layer_ratio
+from smojax.dynamics.schemes import SCHEMES, boundary_layer_ratio, implicit_alternative
 from smojax.report.sweep_plots import key_label
 
 SWEEP_FIGURES = ("heatmap_rms_error.png", "heatmap_chatter_tv.png", "diverged_fraction.png",
@@ -307,8 +307,7 @@ def _convergence_headline(summary, meta, tol) -> str:
             else f"{k} of {n} grid points {'is' if k == 1 else 'are'} converged")
     return (f"**Convergence**: {what} ({how}); the other {n - k} {'is' if n - k == 1 else 'are'} "
             "integrator-limited (hatched in the maps): there the numbers are the integrator's, not the "
-            "observer's; use a smaller dt" + ("" if meta.get("scheme") == "semi_implicit"
-                                              else " or solver.scheme = \"semi_implicit\"") + ".")
+            "observer's; use a smaller dt" + _implicit_advice(meta, cfg) + ".")
 
 
 def _convergence_section(doc, summary, grid_keys, meta, tol, max_rows=30):
@@ -346,12 +345,26 @@ def _convergence_section(doc, summary, grid_keys, meta, tol, max_rows=30):
 
 def _conditions(meta, cfg):
     """What `sweep_plots.draw_conditions` draws on a map: γ₂, m₁, the base dt, ρ₁, δ₃, the limit."""
-    law = config_value(cfg, "observer.injection")
     return dict(gamma2=meta.get("gamma2"), m1=meta.get("m1"),
                 dt=meta.get("observer_step", meta.get("dt", config_value(cfg, "solver.dt"))),
                 rho1=config_value(cfg, "observer.rho1"), delta3=config_value(cfg, "observer.delta3"),
-                limit=meta.get("stability_limit"), scheme=_stepper(meta),
-                law=law if law in INJECTIONS else "smooth")
+                limit=meta.get("stability_limit"), scheme=_stepper(meta), law=_law(cfg))
+
+
+def _law(cfg):
+    """The study's injection law; a name that is not registered is a ConfigError naming those that are."""
+    return INJECTIONS[config_value(cfg, "observer.injection")]
+
+
+def _implicit_advice(meta, cfg) -> str:
+    """" or solver.scheme = …", a registered scheme that solves the study's law implicitly, where its
+    scheme does not (`schemes.implicit_alternative`); "" where it does or none can."""
+    law = _law(cfg)
+    scheme = config_value(cfg, "solver.scheme")
+    if SCHEMES[scheme].implicit_for(law):
+        return ""
+    alt = implicit_alternative(scheme, law)
+    return "" if alt is None else f" or solver.scheme = \"{alt}\""
 
 
 def _stepper(meta) -> str:

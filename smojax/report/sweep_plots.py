@@ -202,10 +202,10 @@ def _norm(Z):
     return Normalize(lo, hi if hi > lo else lo + 1)
 
 
-def stability_ratio(x: str, X, y: str | None, Y, *, dt, m1, rho1, delta3, law="smooth"):
-    """dt·ρ₁·|m₁|/δ₃ (`schemes.boundary_layer_ratio` under the injection `law`) on a mesh of the
-    (x, y) plane; the axes that are dt, ρ₁ or δ₃ vary, others are the base values given. None when
-    a needed number is unknown."""
+def _map_ratio(x: str, X, y: str | None, Y, *, dt, m1, rho1, delta3, law):
+    """The map's mesh of the (x, y) plane put into `schemes.boundary_layer_ratio` (which computes
+    dt·ρ₁·|m₁|/δ₃ under the injection `law`): the axes that are dt, ρ₁ or δ₃ vary, others are the
+    base values given. None when a needed number is unknown."""
     vals = {"solver.dt": dt, "observer.rho1": rho1, "observer.delta3": delta3}
     vals[x] = X
     if y is not None:
@@ -216,7 +216,7 @@ def stability_ratio(x: str, X, y: str | None, Y, *, dt, m1, rho1, delta3, law="s
 
 
 def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None, rho1=None,
-                    delta3=None, limit=None, scheme=None, law="smooth", legend: bool = True):
+                    delta3=None, limit=None, scheme=None, law, legend: bool = True):
     """Draw ρ₁ = γ₂ and the explicit-scheme stability curve dt·ρ₁m₁/δ₃ = limit on an (x, y) map.
 
     limit None (semi-implicit scheme): the RK4 limit is drawn dotted, for reference only.
@@ -244,7 +244,7 @@ def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None,
     ref = limit is None
     lim = REFERENCE_LIMIT[1] if ref else limit
     if not involved:
-        r = stability_ratio(x, 1.0, y, 1.0, dt=dt, m1=m1, rho1=rho1, delta3=delta3, law=law)
+        r = _map_ratio(x, 1.0, y, 1.0, dt=dt, m1=m1, rho1=rho1, delta3=delta3, law=law)
         if r is not None:
             notes.append(f"The stability ratio dt·ρ₁m₁/δ₃ = {r:.3g} is the same at every point of this map "
                          f"(limit {lim:g}{' for RK4' if ref else ''}).")
@@ -254,7 +254,7 @@ def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None,
         gx = np.geomspace(x0, x1, 200) if ax.get_xscale() == "log" else np.linspace(x0, x1, 200)
         gy = np.geomspace(y0, y1, 200) if ax.get_yscale() == "log" else np.linspace(y0, y1, 200)
         GX, GY = np.meshgrid(gx, gy)
-        R = stability_ratio(x, GX, y, GY, dt=dt, m1=m1, rho1=rho1, delta3=delta3, law=law)
+        R = _map_ratio(x, GX, y, GY, dt=dt, m1=m1, rho1=rho1, delta3=delta3, law=law)
         if R is None:
             notes.append("m₁ or dt is not known, so the stability limit is not drawn.")
         elif (R.min() - lim) * (R.max() - lim) > 0:

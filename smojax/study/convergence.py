@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from smojax.config import ConfigError
+from smojax.config import SCHEMA, ConfigError
 from smojax.registry import check_keys
 from smojax.config.experiment import Experiment
+from smojax.dynamics.schemes import SCHEMES
 
 CHECKED = ("rms_error", "max_error", "chatter_tv", "state_rms_error")
 TOLERANCE = 0.1
@@ -72,6 +73,11 @@ def _finer_spec(spec, factor: int):
     return out
 
 
+def _ratio(a: float, b: float) -> float | None:
+    """a / b where both are finite and b ≠ 0 (a diverged or unchanged metric has no rate)."""
+    return a / b if b and math.isfinite(a) and math.isfinite(b) else None
+
+
 def _rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else (0.0 if a == b else math.inf)
 
@@ -95,24 +101,40 @@ def check(cfg: dict, metrics: dict | None = None, tol: float = TOLERANCE) -> dic
         for k in CHECKED:
             values[k].append(m[k])
     change = {k: _rel(v[0], v[1]) for k, v in values.items()}
-    return dict(change, steps=[dt, dt / 2, dt / 4], values=values,
-                change_half_to_quarter={k: _rel(v[1], v[2]) for k, v in values.items()}, tolerance=tol,
-                converged=bool(all(c < tol for c in change.values())))
+    quarter = {k: _rel(v[1], v[2]) for k, v in values.items()}
+    out = dict(change, steps=[dt, dt / 2, dt / 4], values=values, change_half_to_quarter=quarter, tolerance=tol,
+               converged=bool(all(c < tol for c in change.values())))
+    order = expected_order(cfg)
+    if order is not None:
+        out.update(order=order, expected_ratio=2.0 ** order,
+                   ratio={k: _ratio(change[k], quarter[k]) for k in CHECKED})
+    return out
+
+
+def expected_order(cfg: dict) -> int | None:
+    """The declared order p of the scheme that steps a continuous observer while its injections act
+    (`Scheme.injection_order`, from its `order`): in its asymptotic range a metric m(dt) = m* + K·dtᵖ
+    changes by 2ᵖ times more from dt to dt/2 than from dt/2 to dt/4. None for a sampled observer,
+    whose own step Ts the check does not refine."""
+    if cfg["observer"]["implementation"] == "sampled":
+        return None
+    return SCHEMES[cfg["solver"]["scheme"]].injection_order
 
 
 def implementation(cfg: dict) -> str:
     """One sentence: which discrete object computed a study's numbers (for every report's headline)."""
     obs, sol = cfg.get("observer", {}), cfg.get("solver", {})
     g = lambda v: "(not recorded)" if v is None else f"{v:g}"  # noqa: E731  (an old or partial config.toml)
-    scheme, dt = sol.get("scheme", "semi_implicit"), g(sol.get("dt"))
-    if obs.get("implementation", "continuous") == "sampled":
+    default = lambda sec, key: SCHEMA[sec][key][1]  # noqa: E731  (what the config held when it was written)
+    scheme, dt = sol.get("scheme", default("solver", "scheme")), g(sol.get("dt"))
+    if obs.get("implementation", default("observer", "implementation")) == "sampled":
         from smojax.dynamics.sampled import DISCRETISATIONS
 
-        disc = DISCRETISATIONS[obs.get("discretisation", "implicit")]
+        disc = DISCRETISATIONS[obs.get("discretisation", default("observer", "discretisation"))]
         return (f"Sampled-data observer: updated once per Ts = {g(obs.get('sample_period'))} s by the "
                 f"'{disc.name}' discretisation ({disc.summary}), f̂_a held in between; the plant "
                 f"integrated by {scheme} at dt = {dt} s.")
-    if sol.get("grid", "uniform") == "graded":
+    if sol.get("grid", default("solver", "grid")) == "graded":
         where = (f"a graded grid of {sol.get('graded_steps')} steps per sensor sample of "
                  f"{g(cfg.get('noise', {}).get('sample_period'))} s, the first {dt} s")
     else:
@@ -128,9 +150,21 @@ def verdict(result: dict | None) -> str:
     tol = result.get("tolerance", TOLERANCE)
     changes = ", ".join(f"{k} {100 * result[k]:.2g} %" for k in CHECKED if k in result)
     if result.get("converged"):
-        return f"Converged in the step: every checked metric changes by less than {100 * tol:g} % at dt/2 ({changes})."
+        return (f"Converged in the step: every checked metric changes by less than {100 * tol:g} % at dt/2 ({changes})."
+                + _rate(result))
     return (f"NOT converged in the step: a checked metric changes by more than {100 * tol:g} % at dt/2 ({changes}); "
-            "these numbers are the integrator's, not the observer's.")
+            "these numbers are the integrator's, not the observer's." + _rate(result))
+
+
+def _rate(result: dict) -> str:
+    """The measured ratio of the two changes beside 2ᵖ of the scheme's declared order p (an averaged
+    metric may converge faster than the order of the error at each step: 2ᵖ is the least expected)."""
+    ratio, p = result.get("ratio"), result.get("order")
+    if not ratio or p is None:
+        return ""
+    shown = ", ".join(f"{k} {ratio[k]:.3g}" for k in CHECKED if ratio.get(k) is not None and math.isfinite(ratio[k]))
+    return (f" The change dt → dt/2 over the change dt/2 → dt/4 is {shown or 'not finite'}; in its asymptotic "
+            f"range a scheme of order {p} gives at least 2^{p} = {2 ** p:g} (a smaller ratio: dt is not yet there).")
 
 
 # ---------------------------------------------------------------- a study's [sweep] convergence table

@@ -12,7 +12,8 @@ import numpy as np
 from smojax.study import convergence
 from smojax.config import ConfigError
 from smojax.config.experiment import Experiment
-from smojax.dynamics.schemes import sliding_gains, stability_ratio
+from smojax.dynamics.sampled import DISCRETISATIONS
+from smojax.dynamics.schemes import implicit_alternative, sliding_gains, stability_ratio
 from smojax.dynamics.signals import FAULTS
 from smojax.config.study import Study, get_path, parse_study
 
@@ -179,9 +180,22 @@ def study_bounds(p: Plan) -> dict:
             warning = (f"{scheme}: {int(bad.sum())} of {p.n_samples} samples ({len(gps)} of {p.study.n_grid_points} "
                        f"grid points) are past the stability limit |λ|dt < {lim} of the boundary-layer mode "
                        f"(max dt·ρ₁m₁/δ₃ = {r1.max():.3g}, dt·ρ₂m₂/δ₄ = {r2.max():.3g}); there the "
-                       "reconstruction is an artefact of the integrator. Use a smaller dt or "
-                       "solver.scheme = \"semi_implicit\".")
+                       f"reconstruction is an artefact of the integrator. Use a smaller dt{_implicit_advice(cfg)}.")
     base = get_path(exp.base_params(), path)
-    return dict(m1=sliding_gains(exp.design, exp.decoupled)[0], stability_limit=lim, stability_scheme=scheme,
+    return dict(m1=float(sliding_gains(exp.design, exp.decoupled)[0]), stability_limit=lim, stability_scheme=scheme,
                 observer_step=float(np.asarray(base)) * factor, gamma2=gamma2,
                 max_ratio1=float(r1.max()), max_ratio2=float(r2.max()), warning=warning)
+
+
+def _implicit_advice(cfg) -> str:
+    """" or <key> = …": a registered way of stepping the observer that solves the injection implicitly
+    (a scheme, `schemes.implicit_alternative`, or a sampled observer's discretisation without a
+    stability limit); "" where none is registered."""
+    obs = cfg["observer"]
+    if obs["implementation"] == "sampled":
+        key = "observer.discretisation"
+        alt = next((d.name for d in DISCRETISATIONS.values() if d.stability_limit is None and d.name != obs[
+            "discretisation"]), None)
+    else:
+        key, alt = "solver.scheme", implicit_alternative(cfg["solver"]["scheme"], obs["injection"])
+    return "" if alt is None else f" or {key} = \"{alt}\""
