@@ -136,7 +136,11 @@ def test_example_62_reconstruction_and_state_convergence():
     """Must show: Example 6.2 without noise, RMS over t ≥ 4 s below 0.03, state estimates converge."""
     exp = Experiment(load_config(PAPER + "ex62.toml"))
     m, df, _ = simulate_run(exp)
-    assert_allclose(m["rms_error"], 1.825728121151537e-2, rtol=1e-6)
+    assert_allclose(m["rms_error"], 1.825728121151537e-2, rtol=1e-6)  # regression pin (semi-implicit, dt = 1e-3)
+    # the metric is the RMS of the recorded f̂ − f over t ≥ 4 s (every step; the trace every 10 ms)
+    w = df[(df.t >= 4.0) & (df.t <= 20.0)]
+    assert_allclose(m["rms_error"], np.sqrt(np.mean((w["fault_hat"] - w["fault"]) ** 2)), rtol=0.05)
+    assert m["rms_error"] < 0.03
     late = df[df.t >= 10.0]  # the unmeasured link speed q̇₁ converges last
     x_err = np.abs(late[[f"x{i}_hat" for i in range(1, 5)]].to_numpy() - late[[f"x{i}" for i in range(1, 5)]].to_numpy())
     early = np.abs(df.iloc[0][[f"x{i}_hat" for i in range(1, 5)]].to_numpy(float) -
@@ -178,10 +182,18 @@ def test_vmap_equals_single_runs():
 
 
 def test_discontinuous_injection_runs_and_reconstructs():
-    m = _metrics("ex61_fault1.toml", **{"solver.t_final": 8.0, "metrics.t_end": 8.0,
-                                         "observer.injection": "discontinuous"})
-    # semi-implicit: the implicit selection is the equivalent injection (5.4), measured 1.2070e-5
-    # (9.31e-6 at dt = 2.5e-4)
+    """In the sliding mode σ₁ = σ₂ = 0 (ẑ₂ = x₂ − x₃, ẑ₃ = x₃), σ̇₁ = 0 in (6.7) gives by hand the
+    equivalent injection w₁ = f_a + [5(x₁ − x̂₁) + 0.2(|x₁ + x₂| − |x̂₁ + x₂|)]/15: the error left is
+    that of the unmeasured x₁, decaying."""
+    m, df, _ = simulate_run(Experiment(load_config(PAPER + "ex61_fault1.toml", {
+        "solver.t_final": 8.0, "metrics.t_end": 8.0, "observer.injection": "discontinuous"})))
+    w = df[df.t >= 4.0]
+    assert np.abs(w["sigma1"]).max() < 1e-5 and np.abs(w["sigma2"]).max() < 1e-5  # measured 1.9e-6
+    by_hand = (5 * (w.x1 - w.x1_hat) + 0.2 * (np.abs(w.x1 + w.x2) - np.abs(w.x1_hat + w.x2))) / 15
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    assert abs(rms(by_hand) - rms(w.fault_hat - w.fault)) < 0.3 * rms(w.fault_hat - w.fault)  # measured 19 %
+    # semi-implicit: the implicit selection is the equivalent injection (5.4). Regression pin (this
+    # code, semi-implicit, dt = 1e-3; 9.31e-6 at dt = 2.5e-4)
     assert_allclose(m["rms_error"], 1.2069896904838821e-05, rtol=1e-6)
 
 
@@ -199,8 +211,23 @@ def test_implicit_discontinuous_injection_is_the_equivalent_injection():
     m, rho = 0.015, 10.0
     assert_allclose(float(injection.discontinuous_implicit(0.03, m, rho)), -2.0)  # σ⁺ = 0, w = −r/m
     assert_allclose(float(injection.discontinuous_implicit(1.0, m, rho)), -rho)   # saturated, σ⁺ = r − ρm
-    g = jax.grad(lambda r: injection.smooth_implicit(r, m, rho, 0.01))(0.0)
-    assert np.isfinite(float(g))
+    # implicit differentiation of w = φ(r + m·w), φ(σ) = −ρσ/(|σ| + δ): dw/dr = φ'/(1 − m·φ'),
+    # φ'(σ) = −ρδ/(|σ| + δ)²; at r = 0 (σ = 0): −ρ/(δ + ρm) = −62.5
+    delta = 0.01
+    for r in (1e-9, 1e-6, 0.03, -1.0):
+        g = float(jax.grad(lambda r: injection.smooth_implicit(r, m, rho, delta))(r))
+        w = float(injection.smooth_implicit(r, m, rho, delta))
+        dphi = -rho * delta / (abs(r + m * w) + delta) ** 2
+        assert_allclose(g, dphi / (1 - m * dphi), rtol=1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="jax.grad of injection.smooth_implicit at r = 0 is 0: −ρ·safe_sign(r)·s/(s + δ) "
+                   "has s(0) = 0 and sign'(0) = 0, so the product rule loses the slope; the derivative of the "
+                   "implicit solution there is −ρ/(δ + ρm) = −62.5 (finite differences agree)")
+def test_implicit_smooth_injection_gradient_at_zero():
+    m, rho, delta = 0.015, 10.0, 0.01
+    assert_allclose(float(jax.grad(lambda r: injection.smooth_implicit(r, m, rho, delta))(0.0)),
+                    -rho / (delta + rho * m), rtol=1e-9)
 
 
 def test_fault_signals():
@@ -222,8 +249,15 @@ def test_noise_is_held_and_reproducible():
     key = jax.random.PRNGKey(3)
     p = dict(amplitude=jnp.asarray(0.1))
     a = np.asarray(signals.noise("uniform", p, key, 5, 3))
-    assert_allclose(a, np.asarray(signals.noise("uniform", p, key, 5, 3)))
-    assert np.all(np.abs(a) <= 0.1) and not np.allclose(a, np.asarray(signals.noise("uniform", p, key, 6, 3)))
+    # sample j's value is drawn from fold_in(key, j) alone: the same from a batch of indices
+    assert_allclose(a, 0.1 * np.asarray(jax.random.uniform(jax.random.fold_in(key, 5), (3,), minval=-1.0, maxval=1.0)),
+                    rtol=1e-15)
+    many = np.asarray(jax.vmap(lambda j: signals.noise("uniform", p, key, j, 3))(jnp.arange(4000)))
+    assert_allclose(many[5], a, rtol=1e-15)
+    # uniform on [−0.1, 0.1]: mean 0, standard deviation 0.1/√3, independent from one sample to the next
+    assert np.all(np.abs(many) <= 0.1) and abs(many.mean()) < 3 * 0.1 / np.sqrt(3 * many.size)
+    assert many.std() == pytest.approx(0.1 / np.sqrt(3), rel=0.02)
+    assert abs(np.corrcoef(many[:-1, 0], many[1:, 0])[0, 1]) < 0.05
     # held at the sensor period: with Ts = 10·dt the measured output changes every 10 steps
     exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {
         "solver.t_final": 0.05, "metrics.t_eval": 0.0, "metrics.t_end": 0.05, "output.record_dt": 1e-3, "noise.kind": "gaussian",
