@@ -3,6 +3,7 @@ implicit schemes against each other as dt shrinks, converged numbers, super-twis
 meet Levant's condition, and the law comparison on identical samples."""
 import io
 import json
+import time
 
 import jax
 import jax.numpy as jnp
@@ -136,7 +137,9 @@ def _compare_cfg(**sweep):
 
 
 def test_laws_are_compared_on_identical_samples(tmp_path):
+    t0 = time.perf_counter()
     res = run_compare(_compare_cfg(), tmp_path / "c", progress=False, stream=io.StringIO())
+    wall = time.perf_counter() - t0
     s = res.samples
     assert list(s[COMPARE_KEY].unique()) == ["smooth", "saturation", "super_twisting"]
     assert len(s) == 2 * 6 + 2 * 6 + 6 and set(s["scenario"]) == set(range(6))
@@ -150,7 +153,15 @@ def test_laws_are_compared_on_identical_samples(tmp_path):
                                   .dropna(axis=1, how="all").reset_index(drop=True), own, check_exact=True)
     assert set(res.summary[COMPARE_KEY]) == {"smooth", "saturation", "super_twisting"}
     meta = json.loads((tmp_path / "c" / "meta.json").read_text())
-    assert meta["steps"] == 300 and meta["compile_seconds"] > 0 and meta["run_seconds"] > 0  # 0.3 s at dt = 1e-3
+    assert meta["steps"] == 300 == round(meta["t_final"] / meta["dt"])  # 0.3 s at dt = 1e-3
+    # the comparison's timings are its laws' studies' (each in its own folder), within the call's wall time
+    own = {law: json.loads((tmp_path / "c" / "laws" / law / "meta.json").read_text()) for law in meta["laws"]}
+    assert sorted(own) == ["saturation", "smooth", "super_twisting"]
+    for key in ("compile_seconds", "run_seconds"):
+        assert all(m[key] > 0 and meta["laws"][law][key] == m[key] for law, m in own.items())
+        assert meta[key] == pytest.approx(sum(m[key] for m in own.values()), rel=1e-12)
+    assert meta["compile_seconds"] + meta["run_seconds"] <= wall
+    assert [own[law]["n_samples"] for law in ("smooth", "saturation", "super_twisting")] == [12, 12, 6]
     again = run_compare(_compare_cfg(), tmp_path / "c", resume=True, progress=False, stream=io.StringIO())
     pd.testing.assert_frame_equal(again.samples, s, check_exact=True)  # --resume on a finished comparison
     with pytest.raises(ConfigError, match="different comparison config"):
