@@ -4,6 +4,10 @@ Precedence: schema defaults < the built-in system's paper values (`PAPER`) < the
 `--set` overrides. Every key is checked against `SCHEMA`; an unknown key names the nearest valid
 one, a wrong type or range says what was expected. The valid names of schemes, injection laws and
 fault and noise kinds are those of their registries, so a registered extension is accepted at once.
+The keys of the laws' own parameters, of the fault's numbers and of the metrics window are read from
+their declarations (`InjectionLaw.params`, `signals.FAULT_PARAMS`, `MetricSpec`), not written here.
+`plugins = ["my_laws.py", "pkg.module"]` names the user files that register extensions; they are
+imported first (`smojax.config.plugins`), so that their names and parameters are known.
 """
 from __future__ import annotations
 
@@ -13,12 +17,14 @@ import importlib
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from smojax.registry import ConfigError, Registry
+from smojax.config import plugins as _plugins
+from smojax.registry import ConfigError, Param, Registry
 
 __all__ = ["ConfigError", "SCHEMA", "load", "validate", "to_toml"]
 
@@ -42,6 +48,7 @@ NOISES = _Names("dynamics.signals", "NOISES")
 SCHEMES = _Names("dynamics.schemes", "SCHEMES")
 DISCRETISATIONS = _Names("dynamics.sampled", "DISCRETISATIONS")
 GRIDS = _Names("dynamics.timegrid", "GRIDS")
+BATCHINGS = _Names("numerics.soa", "BATCHINGS")
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
 SEED_LIMIT = 2**63  # JAX's PRNGKey takes a signed 64-bit seed
@@ -80,11 +87,23 @@ def _nonneg(x):
     return x >= 0
 
 
-SCHEMA: dict[str, dict[str, tuple]] = {
+def rule_text(check) -> str:
+    """A check's rule in words, for an error: '> 0', '≥ 0', or a declared `Param`'s bounds."""
+    if isinstance(check, Param):
+        return check.rule
+    return {"_pos": "> 0", "_nonneg": "≥ 0"}.get(getattr(check, "__name__", ""), "valid")
+
+
+PLUGIN_KEYS = ("plugins", "plugins_sha256")  # resolved by smojax.config.plugins, before the others
+
+_STATIC: dict[str, dict[str, tuple]] = {
     "": {
         "name": ("str", "experiment", _plain_name),
         "description": ("str", "", None),
         "seed": ("int", 0, _seed),
+        # user files that register extensions: paths relative to the config file, or module names;
+        # plugins_sha256 is filled in from the files and, when given, must match them
+        "plugins": ("any", None, None), "plugins_sha256": ("any", None, None),
     },
     "system": {
         "kind": ("str", "example_6_1", PLANTS),
@@ -109,21 +128,15 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "rho1": ("float", 10.0, _pos), "rho2": ("float", 10.0, _pos),
         "delta3": ("float", 0.01, _pos), "delta4": ("float", 0.1, _pos),
         "injection": ("str", "smooth", INJECTIONS),
-        "tau": ("float", 0.01, _pos),  # [s] reading filter of discontinuous_lpf
-        "k1": ("vector", None, None), "k2": ("vector", None, None),  # super_twisting gains [w₁, w₂]
+        # + the parameters the registered laws declare (tau, k1, k2, …): `_law_keys`
         "xhat0": ("vector", None, None),
         # the observer as it runs: "continuous" (integrated with the plant by solver.scheme), or
         # "sampled": updated once per sample_period Ts by `discretisation` (smojax/dynamics/sampled.py)
-        "implementation": ("str", "continuous", ("continuous", "sampled")),
+        "implementation": ("str", "continuous", _Names("dynamics.sampled", "IMPLEMENTATIONS")),
         "sample_period": ("float", 0.0, _nonneg),
         "discretisation": ("str", "implicit", DISCRETISATIONS),
     },
-    "fault": {
-        "kind": ("str", "none", FAULTS),
-        "amplitude": ("float", 1.0, None), "t0": ("float", 0.0, _nonneg),
-        "frequency": ("float", 1.0, None), "phase": ("float", 0.0, None),
-        "growth": ("float", 0.0, None), "duration": ("float", 1.0, _pos), "period": ("float", 2.0, _pos),
-    },
+    "fault": {"kind": ("str", "none", FAULTS)},  # + signals.FAULT_PARAMS: `_fault_keys`
     "disturbance": {
         "amplitude": ("matrix", [[0.0]], None),
         "frequency": ("matrix", [[0.0]], None),
@@ -149,13 +162,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # "uniform": every step dt; "graded": graded_steps per sensor sample, the first dt (smojax/dynamics/timegrid.py)
         "grid": ("str", "uniform", GRIDS),
         "graded_steps": ("int", 16, _pos),
+        # how a study batches its samples: "vmap" (the reference) or "soa" (faster, the same numbers to
+        # round-off; smojax/numerics/soa.py BATCHINGS)
+        "batching": ("str", "vmap", BATCHINGS),
     },
-    "metrics": {
-        "t_eval": ("float", 0.0, _nonneg),
-        "t_end": ("float", None, _pos),
-        "band_rel": ("float", 1.0, _pos),
-        "bound": ("float", 1e6, _pos),
-    },
+    "metrics": {},  # MetricSpec's fields: `_metric_keys`
     "output": {"record_dt": ("float", 0.01, _nonneg)},
     # `smojax design` (smojax.study.checks): Lyapunov weights (4.7), poles for place(), Lipschitz bounds
     # (4.1) (estimated over ±box when absent), δ₁ δ₂ of (4.19) and η₁ of (4.22).
@@ -178,6 +189,63 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "tune": {"*": ("any", None, None)},   # validated by smojax.study.tune
 }
 FREE = ("sweep", "tune")  # sections whose tables their own modules validate
+
+
+def _entry(p: Param) -> tuple:
+    """A declared parameter as a schema entry (kind, default, check)."""
+    default = list(p.default) if isinstance(p.default, (tuple, list)) else p.default
+    return ("vector" if p.per_injection else "float", default, p)
+
+
+def _law_keys() -> dict:
+    """The laws' own parameters (`injection.declared_params`; importing it does not import JAX)."""
+    from smojax.dynamics.injection import declared_params
+
+    mine = {k: _entry(p) for k, p in declared_params().items()}
+    clash = [k for k in mine if k in _STATIC["observer"]]
+    if clash:
+        raise ConfigError(f"an injection law declares the parameter(s) {clash}, which are keys of the observer "
+                          "itself ([observer]); rename the law's parameter")
+    return mine
+
+
+def _fault_keys() -> dict:
+    from smojax.dynamics.signals import FAULT_PARAMS
+
+    return {k: _entry(p) for k, p in FAULT_PARAMS.items()}
+
+
+def _metric_keys() -> dict:
+    from smojax.dynamics.metrics import MetricSpec
+    from smojax.registry import declared
+
+    return {k: _entry(p) for k, p in declared(MetricSpec).items()}
+
+
+class _Schema(Mapping):
+    """{section: {key: (kind, default, check)}}: the keys written above, and after them those read
+    from the declarations of the registered pieces (`_DERIVED`), as they are when looked up (a law a
+    plugin registers adds its keys). Only the [fault] and [metrics] declarations import JAX."""
+
+    def __init__(self, static: dict, derived: dict):
+        self._static, self._derived = static, derived
+
+    def __getitem__(self, section):
+        keys = self._static[section]
+        more = self._derived.get(section)
+        return {**keys, **more()} if more else keys
+
+    def __contains__(self, section):  # without reading a declaration
+        return section in self._static
+
+    def __iter__(self):
+        return iter(self._static)
+
+    def __len__(self):
+        return len(self._static)
+
+
+SCHEMA = _Schema(_STATIC, {"observer": _law_keys, "fault": _fault_keys, "metrics": _metric_keys})
 
 # The paper's values for each built-in system, so that a study file only states what it changes.
 PAPER = {
@@ -206,13 +274,23 @@ PAPER = {
 }
 
 
-def all_keys() -> list[str]:
-    return [f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys if k != "*"]
+def all_keys(sections=None) -> list[str]:
+    return [f"{s}.{k}" if s else k for s in (SCHEMA if sections is None else sections) for k in SCHEMA[s]
+            if k != "*"]
 
 
 def _suggest(key: str) -> str:
-    near = difflib.get_close_matches(key, all_keys(), n=1, cutoff=0.5)
-    return f"; did you mean '{near[0]}'?" if near else f"; valid keys: {', '.join(all_keys())}"
+    """The nearest valid key, looked for in the key's own section (the nearest section where that is
+    mistyped), so that a mistyped key is refused without reading a declaration that imports JAX."""
+    section, rest = (key.split(".", 1) if "." in key else ("", key))
+    if section not in SCHEMA or section in FREE:
+        near = difflib.get_close_matches(section, [s for s in SCHEMA if s and s not in FREE], n=1, cutoff=0.5)
+        if not near:
+            return f"; valid keys: {', '.join(all_keys(['']))} and the sections [{'], ['.join(s for s in SCHEMA if s)}]"
+        section, key = near[0], f"{near[0]}.{rest}"
+    keys = all_keys([section])
+    near = difflib.get_close_matches(key, keys, n=1, cutoff=0.5)
+    return f"; did you mean '{near[0]}'?" if near else f"; valid keys: {', '.join(keys)}"
 
 
 def _coerce(path: str, kind: str, value: Any, check, defer: list | None = None) -> Any:
@@ -235,6 +313,8 @@ def _coerce(path: str, kind: str, value: Any, check, defer: list | None = None) 
             elif callable(check):
                 check(value)  # raises ConfigError with its rule
             return value
+        if kind == "any":
+            return value
         if kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise TypeError
@@ -252,8 +332,7 @@ def _coerce(path: str, kind: str, value: Any, check, defer: list | None = None) 
             if arr.ndim > 1 or not np.all(np.isfinite(arr)):
                 raise ConfigError(f"{where} must be a number or a flat list of numbers, got {value!r}")
             if callable(check) and not np.all([check(v) for v in np.ravel(arr)]):
-                rule = {"_pos": "> 0", "_nonneg": "≥ 0"}.get(check.__name__, "valid")
-                raise ConfigError(f"{where} = {value} must be {rule}")
+                raise ConfigError(f"{where} = {value} must be {rule_text(check)}")
             return float(arr) if arr.ndim == 0 else arr.tolist()
         elif kind in ("vector", "matrix"):
             arr = np.asarray(value, dtype=float)
@@ -276,8 +355,8 @@ def _coerce(path: str, kind: str, value: Any, check, defer: list | None = None) 
             raise
         raise ConfigError(f"{where} must be a {kind}, got {value!r} ({type(value).__name__})") from None
     if callable(check) and not check(value):
-        rule = {"_pos": "> 0", "_nonneg": "≥ 0"}.get(check.__name__, "valid")
-        raise ConfigError(f"{where} = {value} must be {rule}")
+        what = f"every entry {rule_text(check)}" if kind in ("vector", "matrix") else rule_text(check)
+        raise ConfigError(f"{where} = {value} must be {what}")
     return value
 
 
@@ -338,19 +417,24 @@ def set_key(cfg: dict, key: str, value: Any) -> None:
 def validate(raw: dict, base: str | Path | None = None) -> dict:
     """Fill defaults and check every key; returns a new, fully resolved config dict.
 
-    `base` is the folder a relative `system.model` path is read from (the config file's; default
-    the current folder); the resolved config holds the absolute path and the file's SHA-256."""
+    `base` is the folder a relative `system.model` or `plugins` path is read from (the config
+    file's; default the current folder); the resolved config holds the absolute paths and the files'
+    SHA-256. The plugins are imported first, so that what they register is known below."""
     raw = copy.deepcopy(raw)
+    base = None if base is None else Path(base)
+    plugged = _plugins.resolve(raw.get("plugins"), raw.get("plugins_sha256"), base)
     names: list = []  # registry names, checked last
     kind = raw.get("system", {}).get("kind", SCHEMA["system"]["kind"][1]) if isinstance(raw.get("system", {}), dict) \
         else SCHEMA["system"]["kind"][1]
     _coerce("system.kind", "str", kind, SCHEMA["system"]["kind"][2], names)
     merged = _merge(PAPER.get(kind, {}), raw)
-    out: dict = {}
     for key in merged:
         if key not in SCHEMA and key not in SCHEMA[""]:
             raise ConfigError(f"unknown config key '{key}'" + _suggest(key))
-    for section, keys in SCHEMA.items():
+    out: dict = {s: {} for s in SCHEMA if s not in FREE}  # "" holds the top-level keys, merged in below
+    # the sections in the order above, checked with those read from declarations that import JAX last
+    for section in sorted(SCHEMA, key=lambda sec: sec in ("fault", "metrics")):
+        keys = SCHEMA[section]
         if section in FREE:
             if section in merged:
                 if not isinstance(merged[section], dict):
@@ -360,20 +444,23 @@ def validate(raw: dict, base: str | Path | None = None) -> dict:
         src = merged if section == "" else merged.get(section, {})
         if not isinstance(src, dict):
             raise ConfigError(f"'{section}' must be a table ([{section}])")
-        dst = out if section == "" else out.setdefault(section, {})
+        dst = out[section]
         for k in src:
             if section and k not in keys:
                 raise ConfigError(f"unknown config key '{section}.{k}'" + _suggest(f"{section}.{k}"))
         for k, (kd, default, check) in keys.items():
-            if section == "" and k not in keys:
+            if k in PLUGIN_KEYS:
+                if plugged:
+                    dst[k] = plugged[PLUGIN_KEYS.index(k)]
                 continue
             path = f"{section}.{k}" if section else k
             val = src.get(k, copy.deepcopy(default))
             dst[k] = _coerce(path, kd, val, check, names)
+    out = {**out.pop(""), **out}
     _check_cross(out)
     for check, value in names:
         check.registry()[value]  # an unregistered name: ConfigError with the registered names
-    _resolve_model(out["system"], None if base is None else Path(base))
+    _resolve_model(out["system"], base)
     return out
 
 
@@ -453,21 +540,30 @@ def load(path: str | Path | None = None, overrides: list[str] | dict | None = No
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML: {exc}") from None
         raw.setdefault("name", plain_name(p.stem))
-    items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or [])
+    base = None if path is None else Path(path).parent
+    items = list(overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or []))
+    for key, value in items:  # the plugins first: the keys their laws declare may be set next
+        if key in PLUGIN_KEYS:
+            set_key(raw, key, value)
+    _plugins.resolve(raw.get("plugins"), raw.get("plugins_sha256"), base)
     for key, value in items:
-        set_key(raw, key, value)
-    return validate(raw, base=None if path is None else Path(path).parent)
+        if key not in PLUGIN_KEYS:
+            set_key(raw, key, value)
+    return validate(raw, base=base)
 
 
 def for_folder(cfg: dict, folder) -> dict:
-    """`cfg` as written into `folder`/config.toml: a plant file path relative to that folder."""
-    from smojax.model.plants import relative_ref
-
+    """`cfg` as written into `folder`/config.toml: plant and plugin file paths relative to that folder."""
     s = cfg.get("system") or {}
-    if not s.get("model"):
+    if not s.get("model") and not cfg.get("plugins"):
         return cfg
     out = copy.deepcopy(cfg)
-    out["system"]["model"] = relative_ref(s["model"], Path(folder))
+    if s.get("model"):
+        from smojax.model.plants import relative_ref
+
+        out["system"]["model"] = relative_ref(s["model"], Path(folder))
+    if cfg.get("plugins"):
+        out["plugins"] = _plugins.relative(cfg["plugins"], folder)
     return out
 
 

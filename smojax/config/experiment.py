@@ -2,10 +2,12 @@
 
 `Experiment` is the design-time half (NumPy, once); `simulator()` gives the run-time half (JAX).
 `PARAM_PATHS` says which config keys are per-sample array leaves of the params dict, i.e. which
-keys a study may vary per sample without recompiling.
+keys a study may vary per sample without recompiling: those written here, and the parameters the
+registered injection laws declare (`observer.<name>` → params["design"].law_params[name]).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -15,7 +17,7 @@ import numpy as np
 
 from smojax.config import ConfigError
 from smojax.model.decoupling import Decoupled, decouple
-from smojax.dynamics.injection import INJECTIONS
+from smojax.dynamics.injection import INJECTIONS, declared_params
 from smojax.dynamics.observer import Design, check_shapes
 from smojax.model.plants import PLANTS
 from smojax.dynamics.signals import FAULT_DEFAULTS
@@ -28,10 +30,9 @@ from smojax.model import synthesis
 from smojax.model.system import InputLaw, Plant, System
 
 # config key -> path in the params dict (tuple). Vectors/matrices keep their shape per sample.
-PARAM_PATHS = {
+_PATHS = {
     "observer.rho1": ("design", "rho1"), "observer.rho2": ("design", "rho2"),
     "observer.delta3": ("design", "delta3"), "observer.delta4": ("design", "delta4"),
-    "observer.tau": ("design", "tau"), "observer.k1": ("design", "k1"), "observer.k2": ("design", "k2"),
     "solver.dt": ("dt",),
     "plant.x0": ("x0",), "observer.xhat0": ("xhat0",),
     **{f"fault.{k}": ("fault", k) for k in FAULT_DEFAULTS},
@@ -44,6 +45,27 @@ PARAM_PATHS = {
     "observer.sample_period": ("sample_period",),
     "sensor.lsb": ("sensor", "lsb"), "sensor.bias": ("sensor", "bias"), "sensor.delay": ("sensor", "delay"),
 }
+
+
+class _ParamPaths(Mapping):
+    """`_PATHS` and the registered laws' declared parameters, as they are when looked up (a law a
+    plugin registers adds its own)."""
+
+    def _all(self) -> dict:
+        return {**_PATHS, **{f"observer.{k}": ("design", "law_params", k) for k, p in declared_params().items()
+                             if p.per_sample}}
+
+    def __getitem__(self, key):
+        return self._all()[key]
+
+    def __iter__(self):
+        return iter(self._all())
+
+    def __len__(self):
+        return len(self._all())
+
+
+PARAM_PATHS = _ParamPaths()
 
 
 JUMP_RATIO = 0.5  # |λ|·dt above which a continuous observer smooths the measurement's jumps away
@@ -114,18 +136,18 @@ def build_design(cfg: dict, gains: dict | None = None) -> Design:
     law = INJECTIONS[o["injection"]]
     missing = [k for k in law.requires if o[k] is None]
     if missing:
-        raise ConfigError(f"observer.injection = '{law.name}' needs observer.{' and observer.'.join(missing)} "
-                          "(one value per injection: [for w₁, for w₂]); `smojax design` states the conditions "
-                          "they must meet")
-    twisting = {}
-    for k in ("k1", "k2"):
-        v = np.zeros(2) if o[k] is None else np.asarray(o[k], float)
-        if v.shape != (2,) or (k in law.requires and not np.all(v > 0)):
-            raise ConfigError(f"observer.{k} = {o[k]} must be two numbers > 0, one per injection [w₁, w₂]")
-        twisting[k] = v
+        per = " (one value per injection: [for w₁, for w₂])" if all(law.params[k].per_injection for k in missing) else ""
+        raise ConfigError(f"observer.injection = '{law.name}' needs observer.{' and observer.'.join(missing)}"
+                          f"{per}; `smojax design` states the conditions they must meet")
+    own = {}
+    for k, p in declared_params().items():  # every registered law's, so that a study may compare them
+        v = np.asarray(p.fill() if o[k] is None else o[k], float)
+        if p.per_injection and v.shape != (2,):
+            raise ConfigError(f"observer.{k} = {o[k]} must be two numbers {p.rule}, one per injection [w₁, w₂]")
+        own[k] = v
     return Design(L1=np.asarray(o["L1"]), L2=np.asarray(o["L2"]), F1=np.asarray(o["F1"]),
                   F2=np.asarray(o["F2"]), rho1=o["rho1"], rho2=o["rho2"], delta3=o["delta3"],
-                  delta4=o["delta4"], injection=o["injection"], tau=o["tau"], **twisting)
+                  delta4=o["delta4"], injection=o["injection"], law_params=own)
 
 
 @dataclass

@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.config import SCHEMA, ConfigError
+from smojax.config import SCHEMA, ConfigError, rule_text
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, sample_key
 
@@ -393,7 +393,7 @@ def _check_range(d: Dim, cfg: dict) -> None:
         return
     lo, hi = d.leaf_range()
     if not (rule(lo) and rule(hi)):
-        what = {"_pos": "> 0", "_nonneg": "≥ 0"}.get(rule.__name__, "valid")
+        what = rule_text(rule)
         if d.dist == "normal":
             raise ConfigError(f"sweep: '{d.key}' must stay {what}, which a normal distribution cannot "
                               "promise; use uniform or log_uniform (relative = true for a ± percentage)")

@@ -9,23 +9,74 @@ mode is σ̇ ≈ −(F C̄ Ē)·slope·σ, whose |λ|·dt an explicit scheme mus
 (`schemes.stability_ratio`). A law may carry an internal state in the scan (`init`, `state_rhs`,
 and its end-of-step update in `implicit`). `reading` says how the fault is read from the law (5.1).
 
-Each method takes `g`, the parameters of one injection: {"rho", "delta", "tau", "k1", "k2"}
-(`observer.Design.injection_params`): ρ₁ δ₃ k1[0] k2[0] for w₁, ρ₂ δ₄ k1[1] k2[1] for w₂, one τ.
+Each method takes `g`, the parameters of one injection (`observer.Design.injection_params`): ρ₁ δ₃
+for w₁, ρ₂ δ₄ for w₂, and every parameter the registered laws declare (`InjectionLaw.params`): one
+value for both injections, or element i of a per-injection one (k1[0] for w₁, k1[1] for w₂).
 
-Adding a law is one class and one registration:
+Adding a law is one class and one registration; a parameter of its own is one `Param`, which
+becomes the config key `observer.<name>` (its default and bounds checked there), a per-sample value a
+study may vary and `smojax tune` may tune:
 
     @INJECTIONS.register
     class Cubic(InjectionLaw):
         name = "cubic"
-        def explicit(self, sigma, g, state): return -g["rho"] * jnp.clip(sigma / g["delta"], -1, 1) ** 3
+        params = {"gain": Param(1.0, lo=0.0, strict=True, doc="the cubic's weight")}
+        def explicit(self, sigma, g, state):
+            return -g["gain"] * g["rho"] * jnp.clip(sigma / g["delta"], -1, 1) ** 3
+
+In a file named by the config's `plugins = ["my_laws.py"]`, it is registered before the config's
+names are checked, in every process of a study.
 """
 from __future__ import annotations
 
-import jax.numpy as jnp
+from smojax.registry import Param, Registry
 
-from smojax.registry import Registry
+__all__ = ["INJECTIONS", "InjectionLaw", "Param", "declared_params"]
 
-INJECTIONS = Registry("observer.injection")
+
+class _LazyJnp:
+    """jax.numpy, imported when a law is first evaluated: the config's schema reads the laws'
+    declared parameters, and a mistyped key is refused, before JAX is imported."""
+
+    def __getattr__(self, name):
+        import jax.numpy
+
+        return getattr(jax.numpy, name)
+
+
+jnp = _LazyJnp()
+
+RESERVED = ("rho", "delta")  # the keys of g every law gets (ρ, δ of its injection)
+
+
+def _check_law(name, law) -> None:
+    """A law's parameters share the [observer] keys with the other laws': a name two laws declare
+    must be the same parameter (as k1, k2 would be for two super-twisting variants)."""
+    for k, p in law.params.items():
+        if not isinstance(p, Param):
+            raise ValueError(f"injection law {name!r}: params[{k!r}] must be a smojax.Param, got {type(p).__name__}")
+        if k in RESERVED or not k.isidentifier():
+            raise ValueError(f"injection law {name!r}: parameter name {k!r} is {'reserved' if k in RESERVED else 'not an identifier'}; "
+                             "choose another name")
+        if not p.per_sample:
+            raise ValueError(f"injection law {name!r}: parameter {k!r}: a law's parameters are per-sample "
+                             "values of the design (per_sample=True)")
+        for other in INJECTIONS.values():
+            q = other.params.get(k)
+            if q is not None and q != p and other.name != name:
+                raise ValueError(f"injection law {name!r} declares observer.{k} = {p}, but law {other.name!r} "
+                                 f"declares it as {q}; give the parameter another name")
+
+
+INJECTIONS = Registry("observer.injection", check=_check_law)
+
+
+def declared_params() -> dict[str, Param]:
+    """{name: Param} of every registered law, in registration order: the law keys of [observer]."""
+    out: dict[str, Param] = {}
+    for law in INJECTIONS.values():
+        out.update(law.params)
+    return out
 
 
 def safe_sign(s):
@@ -39,9 +90,14 @@ class InjectionLaw:
     and the explicit stability limit applies)."""
 
     name: str = ""
-    requires: tuple = ()  # the [observer] keys this law needs besides ρ, δ (e.g. k1, k2)
+    params: dict[str, Param] = {}  # its own parameters, config keys observer.<name>
+    requires: tuple = ()  # the ones it needs given (declared without a default), set from `params`
     differentiable: bool = True  # its w has gradients almost everywhere (`smojax tune` needs them)
     implicit = None  # (r, m, g, state, dt) -> (w, state at the end of the step)
+
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        cls.requires = tuple(k for k, p in cls.params.items() if p.default is None)
 
     def init(self, dtype):
         """The law's internal state at t = 0, a pytree carried in the scan (() for none)."""
@@ -184,6 +240,7 @@ class DiscontinuousLPF(InjectionLaw):
     injection as `discontinuous`, the filter advanced exactly over the step with w held."""
 
     name = "discontinuous_lpf"
+    params = {"tau": Param(0.01, lo=0.0, strict=True, doc="[s] time constant τ of the reading filter τ·q̇ = w₁ − q")}
 
     def init(self, dtype):
         return jnp.zeros((), dtype)
@@ -216,7 +273,8 @@ class SuperTwisting(InjectionLaw):
     """
 
     name = "super_twisting"
-    requires = ("k1", "k2")
+    params = {"k1": Param(None, lo=0.0, strict=True, per_injection=True, doc="gain k₁ of |σ|^½ sign σ, [for w₁, for w₂]"),
+              "k2": Param(None, lo=0.0, strict=True, per_injection=True, doc="gain k₂ of v̇ = −k₂ sign σ, [for w₁, for w₂]")}
 
     def init(self, dtype):
         return jnp.zeros((), dtype)

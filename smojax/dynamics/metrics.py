@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 
+from smojax.registry import param_field
+
 
 @dataclass(frozen=True)
 class Metric:
@@ -39,12 +41,13 @@ FLOAT_METRICS = tuple(n for n in NAMES if n != "diverged")  # the ones a summary
 
 @dataclass(frozen=True)
 class MetricSpec:
-    """W = [t_eval, t_end] (t_end None: the horizon); reach band |σ₁| ≤ band_rel·δ₃; divergence bound."""
+    """W = [t_eval, t_end] (t_end None: the horizon); reach band |σ₁| ≤ band_rel·δ₃; divergence bound.
+    The config's [metrics] keys, their defaults and bounds, are these fields'."""
 
-    t_eval: float = 0.0
-    t_end: float | None = None
-    band_rel: float = 1.0
-    bound: float = 1e6
+    t_eval: float = param_field(0.0, lo=0.0, per_sample=False, doc="[s] start of W")
+    t_end: float | None = param_field(None, lo=0.0, strict=True, per_sample=False, doc="[s] end of W (none: t_final)")
+    band_rel: float = param_field(1.0, lo=0.0, strict=True, per_sample=False, doc="the reach band, in units of δ₃")
+    bound: float = param_field(1e6, lo=0.0, strict=True, per_sample=False, doc="|state| beyond it: diverged")
 
 
 def init(dtype=jnp.float64) -> dict:

@@ -1,7 +1,8 @@
 """The two sliding-mode observers (4.2)–(4.3) and their gains.
 
 `Design` is a pytree: its gains and switching parameters are array leaves (they may vary per sample
-and be differentiated), the injection law's name is static. ρ₁ ρ₂ δ₃ δ₄ live here and only here.
+and be differentiated), the injection law's name is static. ρ₁ ρ₂ δ₃ δ₄ live here and only here; the
+laws' own parameters (τ, k₁, k₂, a plugin's) in `law_params`, as the laws declare them.
 """
 from __future__ import annotations
 
@@ -13,10 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from smojax.model.decoupling import Decoupled
-from smojax.dynamics.injection import INJECTIONS
+from smojax.dynamics.injection import INJECTIONS, declared_params
 from smojax.numerics.smallmat import matvec as mv
 
-GAINS = ("L1", "L2", "F1", "F2", "rho1", "rho2", "delta3", "delta4", "tau", "k1", "k2")
+GAINS = ("L1", "L2", "F1", "F2", "rho1", "rho2", "delta3", "delta4")
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,9 @@ class Design:
     """Observer gains of (4.2)–(4.8) and the injection parameters.
 
     L1: (n₁, p₁), L2: (q, q), F1: (1, p₁), F2: (1, q); rho1, rho2, delta3, delta4 scalars.
-    tau: the time constant of a law's reading filter; k1, k2: (2,) super-twisting gains of w₁, w₂.
+    law_params: {name: value} of every parameter the registered laws declare (`InjectionLaw.params`),
+      e.g. tau (a reading filter's time constant), k1, k2 ((2,) super-twisting gains of w₁, w₂); one
+      left out takes its default (zeros where it has none). Read as attributes: `design.tau`.
     injection: the name of a registered law (`injection.INJECTIONS`), applied to both injections;
       "smooth" injects w_σ of (5.6) as Example 6.1's (6.7) does, "discontinuous" injects w of
       (4.4)/(4.5) as the general observer (4.2)–(4.3) does.
@@ -39,12 +42,19 @@ class Design:
     delta3: float
     delta4: float
     injection: str = "smooth"
-    tau: float = 0.01
-    k1: np.ndarray = (0.0, 0.0)
-    k2: np.ndarray = (0.0, 0.0)
+    law_params: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         INJECTIONS[self.injection]  # an unknown name is an error that lists the registered laws
+        missing = {k: p.fill() for k, p in declared_params().items() if k not in self.law_params}
+        if missing:
+            object.__setattr__(self, "law_params", {**self.law_params, **missing})
+
+    def __getattr__(self, name):  # a law's parameter: design.tau, design.k1
+        try:
+            return self.__dict__["law_params"][name]
+        except KeyError:
+            raise AttributeError(f"Design has no attribute {name!r}") from None
 
     @property
     def law(self):
@@ -52,15 +62,17 @@ class Design:
 
     def injection_params(self, i: int) -> dict:
         """The parameters `g` of injection i (0: w₁ with ρ₁ δ₃, 1: w₂ with ρ₂ δ₄) that a law takes."""
-        return dict(rho=(self.rho1, self.rho2)[i], delta=(self.delta3, self.delta4)[i], tau=self.tau,
-                    k1=self.k1[i], k2=self.k2[i])
+        decl = declared_params()
+        own = {k: v[i] if k in decl and decl[k].per_injection else v for k, v in self.law_params.items()}
+        return dict(rho=(self.rho1, self.rho2)[i], delta=(self.delta3, self.delta4)[i], **own)
 
     def astype(self, dtype, xp=jnp) -> "Design":
         """The same design with every number an array of `dtype` (`xp` = jnp, or np on the host)."""
-        return dataclasses.replace(self, **{k: xp.asarray(getattr(self, k), dtype) for k in GAINS})
+        return dataclasses.replace(self, **{k: xp.asarray(getattr(self, k), dtype) for k in GAINS},
+                                   law_params={k: xp.asarray(v, dtype) for k, v in self.law_params.items()})
 
 
-jax.tree_util.register_dataclass(Design, data_fields=list(GAINS), meta_fields=["injection"])
+jax.tree_util.register_dataclass(Design, data_fields=[*GAINS, "law_params"], meta_fields=["injection"])
 
 
 def check_shapes(design: Design, dec: Decoupled):

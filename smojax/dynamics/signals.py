@@ -12,10 +12,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.registry import Registry
+from smojax.registry import Param, Registry
 
-FAULT_DEFAULTS = dict(amplitude=1.0, t0=0.0, frequency=1.0, phase=0.0, growth=0.0,
-                      duration=1.0, period=2.0)
+# The numbers of every fault kind (config keys fault.<name>, per-sample leaves of params["fault"]).
+FAULT_PARAMS = dict(
+    amplitude=Param(1.0, doc="a, in the fault's unit"),
+    t0=Param(0.0, lo=0.0, doc="[s] onset"),
+    frequency=Param(1.0, doc="[rad/s] ω"),
+    phase=Param(0.0, doc="[rad]"),
+    growth=Param(0.0, doc="[1/s] of exp_sin"),
+    duration=Param(1.0, lo=0.0, strict=True, doc="[s] of ramp's rise, of intermittent's pulse"),
+    period=Param(2.0, lo=0.0, strict=True, doc="[s] of intermittent"),
+)
+FAULT_DEFAULTS = {k: p.default for k, p in FAULT_PARAMS.items()}
 
 FAULTS = Registry("fault.kind")
 NOISES = Registry("noise.kind")

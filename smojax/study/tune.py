@@ -17,7 +17,8 @@
     scale = "log"                    # or "linear"
     start = [0.01, 0.3]              # one value per run (several runs: several starting points)
 
-A parameter is any per-sample observer key (`observer.rho1 rho2 delta3 delta4 tau k1[i] k2[i]`). It
+A parameter is any per-sample observer key (`observer.rho1 rho2 delta3 delta4`, and the laws' own:
+`tau k1[i] k2[i]`, a plugin law's). It
 is moved in a scaled coordinate u: x = lo + (hi − lo)·sigmoid(u) (of log x for scale = "log"), so
 every step stays inside the bounds. The objective is differentiated through the whole scan:
 rms_error and state_rms_error are smooth functions of the trajectory; chatter_tv (a sum of |Δe|)
@@ -59,7 +60,11 @@ TUNE_KEYS = ("objective", "chatter_weight", "chatter_limit", "penalty", "train",
              "optimiser", "learning_rate", "map", "params")
 OPTIMISERS = {"adam": "optax.adam, its rate decaying (cosine) to 1/20", "lbfgs": "optax.lbfgs, zoom line search"}
 PARAM_KEYS = ("bounds", "scale", "start")
-TUNABLE = tuple(k for k in PARAM_PATHS if k.startswith("observer.") and k != "observer.xhat0")
+
+
+def tunable() -> tuple[str, ...]:
+    """The per-sample observer keys, those the registered laws declare (a plugin's) included."""
+    return tuple(k for k in PARAM_PATHS if k.startswith("observer.") and k != "observer.xhat0")
 
 
 @dataclass(frozen=True)
@@ -140,9 +145,9 @@ def parse_tune(cfg: dict, base: dict) -> TuneSpec:
     for key, spec in _flat(raw).items():
         m = _ELEMENT.match(key)
         name, index = (m["base"], tuple(int(i) for i in m["idx"].split(","))) if m else (key, None)
-        if name not in TUNABLE:
+        if name not in tunable():
             why = ("it is not an observer parameter" if name in PARAM_PATHS or "." in name else "it is not a config key")
-            raise ConfigError(f"tune: '{key}' cannot be tuned ({why}); tunable keys: {', '.join(TUNABLE)} "
+            raise ConfigError(f"tune: '{key}' cannot be tuned ({why}); tunable keys: {', '.join(tunable())} "
                               "(k1, k2 by element, e.g. 'observer.k1[0]')")
         bad = [k for k in spec if k not in PARAM_KEYS]
         if bad:
@@ -361,19 +366,3 @@ def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish) -> None:
         finish(staging)
     results.claim(staging, "tune", [p.name for p in staging.iterdir() if p.is_file()])
     results.replace_dir(staging, out)
-
-
-def toml_block(tuned: dict) -> str:
-    """The tuned observer as a TOML block ready to paste into an experiment file."""
-    lines = ["[observer]"]
-    by_key: dict = {}
-    for key, v in tuned.items():
-        m = _ELEMENT.match(key)
-        if m:
-            by_key.setdefault(m["base"].split(".", 1)[1], {})[int(m["idx"])] = v
-        else:
-            lines.append(f"{key.split('.', 1)[1]} = {v:.6g}")
-    for name, elems in by_key.items():
-        lines.append(f"{name} = [{', '.join(f'{elems[i]:.6g}' if i in elems else '…' for i in range(max(elems) + 1))}]"
-                     "   # elements not tuned: keep the config's")
-    return "\n".join(lines)
