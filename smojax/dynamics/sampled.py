@@ -33,7 +33,20 @@ from smojax.dynamics.schemes import EULER, sliding_gains
 from smojax.registry import ConfigError, Registry
 
 DISCRETISATIONS = Registry("observer.discretisation")
-IMPLEMENTATIONS = ("continuous", "sampled")  # observer.implementation (the config schema reads it)
+IMPLEMENTATIONS = Registry("observer.implementation")  # the config schema reads its names
+
+
+@dataclass(frozen=True)
+class Implementation:
+    """How the observer runs: `observer.implementation`."""
+
+    name: str
+    summary: str
+
+
+IMPLEMENTATIONS.register(Implementation("continuous", "integrated with the plant by solver.scheme"))
+IMPLEMENTATIONS.register(Implementation("sampled", "updated once per observer.sample_period Ts by "
+                                                   "observer.discretisation, its injection held in between"))
 # Ts·|λ| bound of an update that evaluates the injection once per sample (forward Euler's tableau)
 EXPLICIT_LIMIT = EULER.real_stability_limit()
 

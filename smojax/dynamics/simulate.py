@@ -393,8 +393,7 @@ def make_simulator(system: System, dec: Decoupled, *, fault_kind: str, noise_kin
     `grid`: where the steps lie (`timegrid`); `implementation`: "continuous", or "sampled" with its
     `discretisation` (`sampled`); `max_delay`: the largest sensor delay of any sample (`sensors`)."""
     SCHEMES[scheme], signals.FAULTS[fault_kind], signals.NOISES[noise_kind]  # unknown names: errors
-    if implementation not in IMPLEMENTATIONS:
-        raise ValueError(f"implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
+    IMPLEMENTATIONS[implementation]  # an unknown name: a ConfigError naming the registered ones
     disc = DISCRETISATIONS[discretisation].name if implementation == "sampled" else None
     coeffs = system.matrices()["coeffs"]
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -33,15 +34,51 @@ class ResultsWriteError(PermissionError):
 MARKER = ".smojax.json"
 FORMAT = 1
 TMP_SUFFIX = ".tmp"  # of an atomic write in progress (a kill -9 can leave one)
-CHUNK_PATTERN = "chunks/chunk_[0-9][0-9][0-9][0-9][0-9]*.parquet"
-CONVERGENCE_PATTERNS = ("convergence/dt[0-9]*_chunk_[0-9]*.parquet", "convergence/.*" + TMP_SUFFIX)  # sweep_convergence
-PATTERNS = {"run": ("." + "*" + TMP_SUFFIX,), "sweep": (CHUNK_PATTERN, "chunks/.*" + TMP_SUFFIX, ".*" + TMP_SUFFIX,
+# a study's chunk files (`chunk_path`): chunks/chunk_00000.parquet, …; the convergence check's reruns
+# (`convergence_chunk_path`, smojax.study.sweep_convergence): convergence/dt2_chunk_00000.parquet, …
+CHUNKS = "chunks"
+CHUNK_NAME = "chunk_{:05d}.parquet"
+CHUNK_RE = re.compile(r"chunk_(\d{5,})\.parquet")
+CHUNK_PATTERN = CHUNKS + "/chunk_[0-9][0-9][0-9][0-9][0-9]*.parquet"
+CONVERGENCE_CHUNKS = "convergence"
+CONVERGENCE_CHUNK_NAME = "dt{factor}_chunk_{c:05d}.parquet"
+CONVERGENCE_PATTERNS = (CONVERGENCE_CHUNKS + "/dt[0-9]*_chunk_[0-9]*.parquet", CONVERGENCE_CHUNKS + "/.*" + TMP_SUFFIX)
+PATTERNS = {"run": ("." + "*" + TMP_SUFFIX,), "sweep": (CHUNK_PATTERN, CHUNKS + "/.*" + TMP_SUFFIX, ".*" + TMP_SUFFIX,
                                                          *CONVERGENCE_PATTERNS)}
 LEGACY_FILES = ("config.toml", "meta.json", "metrics.json", "trace.parquet", "study.json", "samples.parquet",
                 "summary.csv", "best_settings.csv", "report.md", "report.html", "fault.png", "fault_error.png",
                 "sigma1.png", "heatmap_rms_error.png", "heatmap_chatter_tv.png", "diverged_fraction.png",
                 "error_vs_delta3.png", "tradeoff.png", "rms_error_histogram.png")
-LEGACY_PATTERNS = ("laws_*.png", "best_laws.csv", "state_x[0-9]*.png", "state_error_x[0-9]*.png", "heatmap_*.png", "chunks/chunk_[0-9]*.parquet")
+LEGACY_PATTERNS = ("laws_*.png", "best_laws.csv", "state_x[0-9]*.png", "state_error_x[0-9]*.png", "heatmap_*.png",
+                   CHUNKS + "/chunk_[0-9]*.parquet")
+
+
+def chunk_dir(out: Path) -> Path:
+    return Path(out) / CHUNKS
+
+
+def chunk_path(out: Path, c: int) -> Path:
+    """Chunk c of a study."""
+    return chunk_dir(out) / CHUNK_NAME.format(c)
+
+
+def chunk_files(out: Path) -> dict[int, Path]:
+    """{c: path} of the chunk files in out/chunks, from one listing of the folder (other files ignored)."""
+    try:
+        entries = list(os.scandir(chunk_dir(out)))
+    except (FileNotFoundError, NotADirectoryError):
+        return {}
+    found = {}
+    for e in entries:
+        m = CHUNK_RE.fullmatch(e.name)
+        if m and e.is_file():
+            found[int(m.group(1))] = Path(e.path)
+    return found
+
+
+def convergence_chunk_path(out: Path, factor: int, c: int) -> Path:
+    """Chunk c of the convergence check's rerun at dt/factor."""
+    return Path(out) / CONVERGENCE_CHUNKS / CONVERGENCE_CHUNK_NAME.format(factor=factor, c=c)
 
 
 def read_marker(folder: Path) -> dict | None:

@@ -12,21 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
+from smojax.config import to_toml
 from smojax.study.checks import HOLDS, NOT_CHECKED, mat, num
 
 
 def toml_block(gains: dict, how: str) -> str:
-    """The synthesized gains as an [observer] block to paste into a config (full precision, so that
-    the pasted config runs exactly the design smojax run/sweep use and record)."""
-    def row(v):
-        return "[" + ", ".join(repr(float(x)) for x in v) + "]"
-
-    lines = ["[observer]"]
-    for k in ("L1", "L2", "F1", "F2"):
-        M = np.atleast_2d(np.asarray(gains[k], float))
-        lines.append(f"{k} = [" + ", ".join(row(r) for r in M) + "]")
-    lines += ["", "[design]", 'synthesized = "' + how.replace('"', "'") + '"']
-    return "\n".join(lines)
+    """The synthesized gains as an [observer] block to paste into a config (`config.to_toml`, full
+    precision, so that the pasted config runs exactly the design smojax run/sweep use and record)."""
+    observer = {k: np.atleast_2d(np.asarray(gains[k], float)).tolist() for k in ("L1", "L2", "F1", "F2")}
+    return to_toml({"observer": observer, "design": {"synthesized": how}}).strip()
 
 
 def proposal_lines(prop: dict) -> list[str]:

@@ -21,6 +21,7 @@ import pandas as pd
 from smojax.study.analysis import fmt
 from smojax.model.plants import PLANTS
 from smojax.report.doc import Doc
+from smojax.engine import store
 from smojax.engine.store import read_marker
 
 MARKERS = ("config.toml", "meta.json", "metrics.json", "trace.parquet", "samples.parquet", "summary.csv")
@@ -58,7 +59,7 @@ def read_folder(out_dir) -> Folder:
     if not path.is_dir():
         raise ValueError(f"{str(path)!r} is a file, not a results folder; give the folder that "
                          "`smojax run` or `smojax sweep` wrote")
-    chunks = sorted((path / "chunks").glob("*.parquet"))
+    chunks = sorted(store.chunk_dir(path).glob("*.parquet"))
     if not any((path / m).exists() for m in MARKERS) and not chunks:
         raise FileNotFoundError(
             f"{str(path)!r} is not a smojax results folder: it holds none of {', '.join(MARKERS)} "
@@ -143,8 +144,8 @@ def _read_parquet(path: Path, f: Folder, what: str) -> pd.DataFrame | None:
 
 def _read_chunks(path: Path, f: Folder) -> pd.DataFrame | None:
     parts = []
-    for c in sorted((path / "chunks").glob("chunk_*.parquet")):
-        df = _read_parquet(c, f, f"chunks/{c.name}")
+    for _, c in sorted(store.chunk_files(path).items()):
+        df = _read_parquet(c, f, f"{store.CHUNKS}/{c.name}")
         if df is not None:
             parts.append(df)
     if not parts:

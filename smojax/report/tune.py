@@ -13,10 +13,12 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
+from smojax.config import to_toml  # noqa: E402
+from smojax.config.study import _ELEMENT  # noqa: E402
 from smojax.study.analysis import fmt  # noqa: E402
 from smojax.report.plots import save_png  # noqa: E402
 from smojax.report.doc import Doc  # noqa: E402
-from smojax.report.folder import Folder, describe_system, study_name  # noqa: E402
+from smojax.report.folder import Folder, config_value, describe_system, study_name  # noqa: E402
 from smojax.report.sweep_plots import key_label  # noqa: E402
 
 TUNE_FIGURES = ("tune_descent.png", "tune_path.png")
@@ -72,10 +74,30 @@ def _tables(f: Folder) -> tuple[dict, pd.DataFrame]:
     return res, path
 
 
+def toml_block(tuned: dict, cfg: dict) -> str:
+    """The tuned observer as a TOML block to paste into an experiment file (`config.to_toml`), each
+    value to 6 significant digits; a vector tuned by element keeps the other elements of the config
+    the tuning started from (`cfg`), or, where it has none, lists the tuned elements as comments."""
+    observer: dict = {}
+    loose = []
+    for key, v in tuned.items():
+        v = float(f"{v:.6g}")
+        m = _ELEMENT.match(key)
+        if not m:
+            observer[key.split(".", 1)[1]] = v
+            continue
+        base = config_value(cfg, m["base"])
+        if base is None:
+            loose.append(f"# {key} = {v!r} (the other elements: the config's)")
+            continue
+        vec = observer.setdefault(m["base"].split(".", 1)[1], [float(x) for x in np.ravel(base)])
+        vec[int(m["idx"])] = v
+    return "\n".join([to_toml({"observer": observer}).strip() if observer else "[observer]", *loose])
+
+
 def tune_report(f: Folder, dpi: int, chatter_limit: float | None = None) -> tuple[Doc, str]:
     """The document of a tune folder and its title; draws its figures into the folder."""
     from smojax.study.convergence import implementation, verdict
-    from smojax.study.tune import toml_block
 
     res, path = _tables(f)
     cfg, out, grid = f.cfg, f.path, res.get("map")
@@ -98,7 +120,7 @@ def tune_report(f: Folder, dpi: int, chatter_limit: float | None = None) -> tupl
                 f" found in {fmt(m['seconds'])} s ({m['simulations']} simulations). The tuning took "
                 f"{fmt(res['tune_seconds'])} s for {len(res['runs'])} run(s).")
     doc.p("Paste into the experiment file:")
-    doc.blocks.append(("p", "```toml\n" + toml_block(res["tuned"]) + "\n```"))
+    doc.blocks.append(("p", "```toml\n" + toml_block(res["tuned"], cfg) + "\n```"))
 
     doc.h(2, "Set-up")
     doc.items(describe_system(cfg))

@@ -1,4 +1,5 @@
-"""The results folder of a study, for resuming it: the chunk files (`chunk_path`), which chunks are
+"""The results folder of a study, for resuming it: the chunk files (`chunk_path`, whose names
+`engine.store` keeps), which chunks are
 done (`done_chunks`), the check of the folder before a study starts or resumes (`prepare`), the
 files a new study writes first (`start_folder`), the rows of all chunks (`read_samples`), and the
 command that resumes an interrupted study (`resume_command`)."""
@@ -6,8 +7,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
-import re
 import shlex
 from pathlib import Path
 
@@ -20,32 +19,7 @@ from smojax.engine import store as results
 from smojax.config import ConfigError, for_folder
 from smojax.study.plan import Plan, plan
 
-CHUNK_NAME = "chunk_{:05d}.parquet"
-
-
-def chunk_dir(out: Path) -> Path:
-    return out / "chunks"
-
-
-def chunk_path(out: Path, c: int) -> Path:
-    return chunk_dir(out) / CHUNK_NAME.format(c)
-
-
-CHUNK_RE = re.compile(r"chunk_(\d{5,})\.parquet")
-
-
-def chunk_files(out: Path) -> dict[int, Path]:
-    """{c: path} of the chunk files in out/chunks, from one listing of the folder."""
-    try:
-        entries = list(os.scandir(chunk_dir(out)))
-    except FileNotFoundError:
-        return {}
-    found = {}
-    for e in entries:
-        m = CHUNK_RE.fullmatch(e.name)
-        if m and e.is_file():
-            found[int(m.group(1))] = Path(e.path)
-    return found
+chunk_dir, chunk_path, chunk_files = results.chunk_dir, results.chunk_path, results.chunk_files  # the folder's layout
 
 
 def chunk_is_complete(f: Path, samples: np.ndarray) -> bool:

@@ -55,8 +55,6 @@ from smojax.study.convergence import CHECKED, TOLERANCE, refined, subset
 
 FACTORS = (2, 4)                  # the refined runs, dt/2 and dt/4 (`convergence.refined`)
 TABLE = "convergence.parquet"
-CHUNKS = "convergence"            # folder of the rerun chunk files
-CHUNK_NAME = "dt{factor}_chunk_{c:05d}.parquet"
 SUFFIX = {1: "_dt", 2: "_dt2", 4: "_dt4"}  # the per-sample columns of the metric at dt / factor
 VERDICT = "converged"
 
@@ -64,8 +62,7 @@ VERDICT = "converged"
 # ---------------------------------------------------------------- the reruns
 
 
-def chunk_path(out: Path, factor: int, c: int) -> Path:
-    return Path(out) / CHUNKS / CHUNK_NAME.format(factor=factor, c=c)
+chunk_path = results.convergence_chunk_path  # chunk c of the rerun at dt/factor (the folder's layout)
 
 
 def pieces(p) -> list[np.ndarray]:
@@ -171,10 +168,10 @@ def rows(out: Path, p, samples: pd.DataFrame) -> pd.DataFrame:
     for f in FACTORS:
         fine = pd.concat([pd.read_parquet(chunk_path(out, f, c)) for c in range(len(parts))], ignore_index=True)
         if not np.array_equal(fine["sample"].to_numpy(), s):
-            raise RuntimeError(f"{out / CHUNKS}: the dt/{f} rows do not hold the rerun samples in order")
+            raise RuntimeError(f"{out / results.CONVERGENCE_CHUNKS}: the dt/{f} rows do not hold the rerun samples in order")
         same = [k for k in dims if k != "solver.dt"]  # the one key the refinement changes
         if same and not np.array_equal(fine[same].to_numpy(float), base[same].to_numpy(float), equal_nan=True):
-            raise RuntimeError(f"{out / CHUNKS}: the dt/{f} rerun drew other parameters than the study (a stale "
+            raise RuntimeError(f"{out / results.CONVERGENCE_CHUNKS}: the dt/{f} rerun drew other parameters than the study (a stale "
                                "or foreign chunk file); delete that folder and resume")
         at[f] = fine
     for m in CHECKED:
