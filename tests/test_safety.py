@@ -191,6 +191,9 @@ def test_sweep_overwrite_computes_apart_and_ctrl_c_keeps_the_old_study(study_fil
 
 
 def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, monkeypatch):
+    """Started as `python -m smojax.cli sweep …` and stopped after one chunk, the command it prints is
+    run as printed, in a new process: it exits 0 and finishes the study with the rows of a study run
+    straight through."""
     from smojax.study import chunks
 
     out = tmp_path / "o"
@@ -204,18 +207,24 @@ def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, mo
         return finish(self, handle)
 
     monkeypatch.setattr(chunks.Engine, "finish", finish_then_stop)
-    rc = main(["sweep", str(study_file), "--out", str(out), "--chunk-size", "1", "--dtype", "float32",
-               "--set", "observer.rho2=11.0"])
-    assert rc == 130
+    argv = ["sweep", str(study_file), "--out", str(out), "--chunk-size", "1", "--dtype", "float32",
+            "--set", "observer.rho2=11.0"]
+    monkeypatch.setattr(sys, "orig_argv", [sys.executable, "-m", "smojax.cli", *argv])  # as the user ran it
+    assert main(argv) == 130
     err = capsys.readouterr().err
     cmd = err.split("resume with:\n")[1].strip().splitlines()[0]
+    assert cmd.startswith(f"{shlex.quote(sys.executable)} -m smojax.cli sweep "), cmd
     assert "--chunk-size 1" in cmd and "--dtype float32" in cmd and "--set observer.rho2=11.0" in cmd
-    assert cmd.startswith(sys.executable) or " sweep " in cmd
-    monkeypatch.setattr(chunks.Engine, "finish", finish)
-    args = shlex.split(cmd)
-    assert main(args[args.index("sweep"):]) == 0
+    assert json.loads((out / "meta.json").read_text())["chunks_done"] == 1
+    done = subprocess.run(shlex.split(cmd), capture_output=True, text=True, cwd=tmp_path, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["complete"] and meta["chunk_size"] == 1 and meta["dtype"] == "float32"
+    assert meta["complete"] and meta["chunks_done"] == N and meta["chunk_size"] == 1 and meta["dtype"] == "float32"
+    assert [sess["chunks"] for sess in meta["sessions"]] == [1, N - 1]  # the first chunk was not redone
+    monkeypatch.setattr(chunks.Engine, "finish", finish)
+    straight = run_sweep(load(study_file, ["observer.rho2=11.0"]), tmp_path / "straight", chunk_size=1,
+                         dtype="float32", **quiet())
+    assert_same_table(pd.read_parquet(out / "samples.parquet"), straight.samples)
 
 
 def test_resume_command_names_the_executable():
