@@ -10,6 +10,7 @@ from smojax.config import ConfigError, load
 from smojax.study.convergence import check, refined
 from smojax.config.experiment import Experiment
 from smojax.dynamics.timegrid import graded_widths
+from smojax.study.run import simulate_run
 
 EX61 = "experiments/paper/ex61_fault1.toml"
 SHORT = {"solver.t_final": 3.0, "metrics.t_eval": 2.0, "metrics.t_end": 3.0}
@@ -108,11 +109,22 @@ def test_zero_lsb_zero_delay_zero_bias_equal_no_sensor_model_bit_for_bit():
         assert np.array_equal(v, zero[k], equal_nan=True), k
 
 
-def test_quantisation_delay_and_bias_change_the_measurement():
-    over = {**SHORT, **NOISY}
-    plain = float(metrics(over)["rms_error"])
+def test_quantisation_delay_and_bias_reach_the_loop_as_modelled():
+    """The loop u = 0.5 sin t − 15 y₁ (6.3) reads the measured y₁ (x₂ is the true one): from the
+    trace, y₁ = (0.5 sin t − u)/15 is lsb·round(x₂/lsb), x₂ two sensor samples ago (Ts = dt), or x₂ + bias."""
+    base = {"solver.t_final": 0.3, "metrics.t_eval": 0.1, "metrics.t_end": 0.3, "output.record_dt": 1e-3,
+            "noise.sample_period": 1e-3}
     for extra in ({"sensor.lsb": 0.01}, {"sensor.delay": 2}, {"sensor.bias": [0.01, 0.0]}):
-        assert float(metrics({**over, **extra})["rms_error"]) != plain, extra
+        _, df, _ = simulate_run(Experiment(load(EX61, overrides={**base, **extra})))
+        t, x2 = df.t.to_numpy(), df.x2.to_numpy()
+        y1 = (0.5 * np.sin(t) - df.u.to_numpy()) / 15.0
+        assert len(t) == 300 and np.abs(y1 - x2).max() > 3e-3, extra  # the sensor model does act
+        if "sensor.lsb" in extra:
+            np.testing.assert_allclose(y1, 0.01 * np.round(x2 / 0.01), rtol=0, atol=1e-15)
+        elif "sensor.delay" in extra:
+            np.testing.assert_allclose(y1[2:], x2[:-2], rtol=0, atol=1e-15)
+        else:
+            np.testing.assert_allclose(y1, x2 + 0.01, rtol=0, atol=1e-15)
 
 
 def test_quantise_rounds_to_the_lsb_and_passes_through_at_zero():
