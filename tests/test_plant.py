@@ -120,8 +120,12 @@ def test_physical_sampling_for_any_plant(plant_dir):
     exp = Experiment(cfg)
     cfg["sweep"] = {"random": {"system.physical.c": {"uniform": [0.5, 1.5], "relative": True}}}
     study = parse_study(cfg, exp.base_params())
-    _, params = study.table(np.arange(4), exp.base_params())
-    assert np.all(params["physical"]["c"] != 0.1)
+    table, params = study.table(np.arange(4), exp.base_params())
+    factor = table["system.physical.c"]  # relative: the sample's c is the plant's c = 0.1 times it
+    assert np.all((factor >= 0.5) & (factor < 1.5)) and len(np.unique(factor)) == 4
+    np.testing.assert_allclose(params["physical"]["c"], 0.1 * factor, rtol=1e-15)
+    np.testing.assert_array_equal(params["physical"]["g"], [9.81] * 4)  # the others keep the plant's values
+    np.testing.assert_array_equal(params["physical"]["l"], [4.0] * 4)
     cfg["sweep"] = {"random": {"system.physical.mass": {"uniform": [0.5, 1.5]}}}
     with pytest.raises(ConfigError, match="unknown physical parameter 'system.physical.mass'.*known: c, g, l"):
         parse_study(cfg, exp.base_params())
