@@ -169,7 +169,7 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
     chatter_limit, headline = _sweep_findings(body, summary, samples, grid_keys, meta, cfg, chatter_limit, path)
     tol = tolerance(f)
     if sweep_convergence.VERDICT in summary:
-        headline += " " + _convergence_headline(summary, meta, tol)
+        headline += " " + _convergence_headline(summary, meta, cfg, tol)
         _convergence_section(body, summary, grid_keys, meta, tol)
     elif isinstance(meta.get("convergence"), dict) and not complete:
         headline += (" The convergence check (`sweep.convergence`) runs when every chunk is done: until then no "
@@ -291,7 +291,7 @@ def _headline(best, groups, summary, grid_keys, meta, cfg, how) -> str:
     return text
 
 
-def _convergence_headline(summary, meta, tol) -> str:
+def _convergence_headline(summary, meta, cfg, tol) -> str:
     """How many grid points are converged, and what that means for the others."""
     conv = summary[sweep_convergence.VERDICT].astype(bool)
     n, k = len(conv), int(conv.sum())

@@ -45,6 +45,7 @@ from smojax.model.decoupling import Decoupled, check_assumption_2_1
 from smojax.config.experiment import Experiment
 from smojax.dynamics.observer import Design
 from smojax.engine.store import jsonable
+from smojax.numerics import float64
 from smojax.dynamics.schemes import SCHEMES, sliding_gains, stability_ratio
 from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
 from smojax.model.system import AssumptionError, System, is_observable
@@ -719,7 +720,7 @@ def track_rates(exp: Experiment, match: Matching, c1: float | None = None, c2: f
     if c1 is None:
         import jax
 
-        with jax.enable_x64(True):
+        with float64():
             _, tr = jax.jit(exp.simulator(record_every=1))(exp.base_params())
         t, f = np.asarray(tr["t"]), np.asarray(tr["fault"])
         rate = np.abs(np.diff(f)) / np.diff(t)

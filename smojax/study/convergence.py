@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from smojax.config import SCHEMA, ConfigError
+from smojax.numerics import float64
 from smojax.registry import check_keys
 from smojax.config.experiment import Experiment
 from smojax.dynamics.schemes import SCHEMES
@@ -32,7 +33,7 @@ TOLERANCE = 0.1
 
 def _metrics(cfg: dict) -> dict:
     exp = Experiment(cfg)
-    with jax.enable_x64(True):
+    with float64():
         m, _ = jax.jit(exp.simulator())(exp.base_params())
     return {k: float(m[k]) for k in CHECKED}
 

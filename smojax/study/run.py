@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from smojax.engine import store as results
+from smojax.numerics import float64
 from smojax.config.experiment import Experiment
 from smojax.dynamics.metrics import NAMES
 
@@ -47,7 +48,7 @@ def simulate_run(exp: Experiment):
     """Compile and run the single scenario in float64; returns (metrics, trace DataFrame, timings)."""
     R = exp.record_every()
     n_steps = exp.n_steps
-    with jax.enable_x64(True):
+    with float64():
         sim = jax.jit(exp.simulator(n_steps=(n_steps // R) * R, record_every=R))
         params = exp.base_params()
         t0 = time.perf_counter()

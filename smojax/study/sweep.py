@@ -32,12 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import jax
 import pandas as pd
 from tqdm import tqdm
 
 from smojax.engine import distributed
 from smojax.engine import store as results
+from smojax.numerics import float64
 from smojax.study import sweep_convergence
 from smojax.study import resume as sweep_resume
 from smojax.study.analysis import summarize
@@ -61,7 +61,7 @@ class SweepResult:
 # ---------------------------------------------------------------- the loop
 
 
-@jax.enable_x64(True)  # the host-side draws and tables in float64 whatever the process's setting
+@float64()  # the host-side draws and tables in float64 whatever the process's setting
 def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
               dtype: str | None = None, resume_command: str | None = None, devices=None, progress: bool = True,
               on_chunk: Callable[[int], None] | None = None, finish: Callable[[Path], object] | None = None,

@@ -47,6 +47,7 @@ import numpy as np
 import pandas as pd
 
 from smojax.engine import store as results
+from smojax.numerics import float64
 from smojax.config import ConfigError
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, Experiment
@@ -283,7 +284,7 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
     train = jnp.arange(spec.train)
     val = jnp.arange(spec.train, spec.train + spec.validate)
     rows, runs = [], []
-    with jax.enable_x64(True), results.CompileClock() as clock:
+    with float64(), results.CompileClock() as clock:
         obj = Objective(exp, study, spec)
         loss = jax.jit(lambda u: obj._loss(u, train))
         opt, update = _optimiser(spec, obj, train)
