@@ -70,8 +70,11 @@ def test_a_law_registered_in_a_test_file_runs_in_both_schemes(registered):
         assert_allclose(float(w), float(Saturation().explicit(r + m * w, g, ())), atol=1e-12)
     semi = _metrics({"observer.injection": "test_saturation"})
     rk4 = _metrics({"observer.injection": "test_saturation", "solver.scheme": "rk4", "solver.dt": 1e-4})
-    smooth = _metrics({})
-    assert not semi["diverged"] and semi["rms_error"] != smooth["rms_error"]
+    # the package's own saturation law is the same function written apart: the same run to rounding
+    builtin = _metrics({"observer.injection": "saturation"})
+    assert not semi["diverged"]
+    for k in ("rms_error", "max_error", "chatter_tv", "state_rms_error"):
+        assert_allclose(semi[k], builtin[k], rtol=1e-12, err_msg=k)
     assert_allclose(semi["rms_error"], rk4["rms_error"], rtol=0.2)  # held vs pointwise readings
     exp = Experiment(load_config(EX61, {"observer.injection": "test_saturation", "solver.scheme": "rk4"}))
     assert "dt·ρ₁m₁/δ₃ = 15" in exp.warning()  # its slope ρ/δ sets the boundary-layer eigenvalue
