@@ -16,7 +16,6 @@ import sys
 import traceback
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -186,14 +185,23 @@ def relative_source(target: str, folder: Path) -> str:
 
 
 def user_line(exc, shown) -> str:
-    """' (at file, line n)': the last frame of a traceback outside smojax, the user's."""
-    frames = [f for f in traceback.extract_tb(exc.__traceback__) if "smojax" not in Path(f.filename).parts[-2:-1]]
+    """' (at file, line n)': where a syntax error is, or the last frame of a traceback outside
+    smojax and Python's import machinery: the user's."""
+    if isinstance(exc, SyntaxError) and exc.filename:
+        return f" (at {exc.filename}, line {exc.lineno})"
+    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+              if "smojax" not in Path(f.filename).parts[-2:-1] and not f.filename.startswith("<")]
     return f" (at {frames[-1].filename}, line {frames[-1].lineno})" if frames else ""
 
 
-@lru_cache(maxsize=32)
+_MODULES: dict[str, object] = {}  # SHA-256 of a file's content -> its module
+
+
 def _import_file(path: str, digest: str):
-    """The module of a file, run once per file content (a changed file is a new module)."""
+    """The module of a file, run once per file content: the same content found at another path is
+    the module already run (what it registered is registered once); a changed file is a new one."""
+    if digest in _MODULES:
+        return _MODULES[digest]
     name = f"smojax_user_{Path(path).stem}_{digest[:12]}"
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
@@ -203,6 +211,7 @@ def _import_file(path: str, digest: str):
     except BaseException:
         sys.modules.pop(name, None)
         raise
+    _MODULES[digest] = mod
     return mod
 
 
