@@ -1,5 +1,6 @@
 """Experiment files, --set overrides, `smojax run` end to end, and bad input that writes nothing."""
 import json
+import time
 import tomllib
 
 import numpy as np
@@ -136,14 +137,19 @@ def test_unknown_key_in_file_writes_nothing(tmp_path, capsys):
 
 def test_run_writes_the_results_folder_and_never_overwrites(tmp_path, capsys):
     out = tmp_path / "run"
+    t0 = time.perf_counter()
     assert main(["run", EX61, "--out", str(out), *FAST, "--set", "observer.delta3=0.02"]) == 0
+    wall = time.perf_counter() - t0
     for f in ("config.toml", "meta.json", "metrics.json", "trace.parquet", "fault.png", "sigma1.png"):
         assert (out / f).is_file(), f
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["observer"]["delta3"] == 0.02 and cfg["solver"]["t_final"] == 1.0
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["kind"] == "run" and meta["compile_seconds"] > 0 and meta["seed"] == 0
-    assert meta["steps"] == 1000 and meta["run_seconds"] > 0  # 1 s at dt = 1e-3
+    assert meta["kind"] == "run" and meta["seed"] == 0
+    assert meta["steps"] == 1000 == round(cfg["solver"]["t_final"] / cfg["solver"]["dt"])  # 1 s at dt = 1e-3
+    # compiling and simulating are parts of the command's wall time
+    assert 0 < meta["compile_seconds"] and 0 < meta["run_seconds"]
+    assert meta["compile_seconds"] + meta["run_seconds"] <= wall
     df = pd.read_parquet(out / "trace.parquet")
     assert {"t", "fault", "fault_hat", "x1", "x1_hat", "z3", "z3_hat", "sigma1"} <= set(df.columns)
     assert np.isclose(df.t.iloc[-1], 0.99)

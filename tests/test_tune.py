@@ -1,6 +1,7 @@
 """`smojax tune`: gradients through the scan against finite differences, the results folder, and
 bad [tune] tables refused before anything is written."""
 import json
+import time
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +47,9 @@ def test_gradient_matches_central_differences():
 
 
 def test_tune_writes_its_folder_and_descends(tmp_path, capsys):
+    t0 = time.perf_counter()
     res = tune(_cfg(), tmp_path / "t", progress=False, finish=make_report)
+    wall = time.perf_counter() - t0
     path = pd.read_parquet(tmp_path / "t" / "tune.parquet")
     assert sorted(path["run"].unique()) == [0, 1] and path["step"].max() == 3
     for _, p in path.groupby("run"):
@@ -58,7 +61,11 @@ def test_tune_writes_its_folder_and_descends(tmp_path, capsys):
     assert "```toml\n[observer]\ndelta3 = " in md and (tmp_path / "t" / "tune_descent.png").is_file()
     assert res["tuned"] == saved["tuned"]
     meta = json.loads((tmp_path / "t" / "meta.json").read_text())
-    assert meta["steps"] == 600 and meta["compile_seconds"] > 0 and meta["run_seconds"] > 0  # 0.6 s at dt = 1e-3
+    assert meta["steps"] == 600 == round(SHORT["solver.t_final"] / 1e-3)  # 0.6 s at dt = 1e-3
+    # compiling and the descent are parts of the call's wall time; no map here, so the run is the descent
+    assert 0 < meta["compile_seconds"] and 0 < meta["run_seconds"]
+    assert meta["compile_seconds"] + meta["run_seconds"] <= wall
+    assert meta["run_seconds"] == pytest.approx(max(res["tune_seconds"] - res["compile_seconds"], 0.0), rel=1e-12)
 
     # `smojax report` redraws a tune folder as a tune report (its kind is recorded), never as a run's
     out = tmp_path / "t"
