@@ -22,8 +22,10 @@ def test_verdicts_on_example_61(over, converged):
     assert c["converged"] is converged
     assert c["steps"] == [1e-3, 5e-4, 2.5e-4] and set(c["values"]) == {"rms_error", "max_error", "chatter_tv",
                                                                         "state_rms_error"}
-    if converged:
-        assert max(c[k] for k in c["values"]) < 0.1
+    for k, (v1, v2, v4) in c["values"].items():  # the changes, worked from the three values
+        assert c[k] == pytest.approx(abs(v1 - v2) / abs(v2), rel=1e-12), k
+        assert c["change_half_to_quarter"][k] == pytest.approx(abs(v2 - v4) / abs(v4), rel=1e-12), k
+    assert c["converged"] is all(c[k] < 0.1 for k in c["values"])
 
 
 def test_run_writes_the_verdict_into_metrics_json(tmp_path, capsys):
