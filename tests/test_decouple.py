@@ -86,6 +86,14 @@ def test_general_construction_decouples_where_3_7_cannot():
     assert_allclose(SCT[1:, :2], 0, atol=1e-12)
     # the disturbance-free subsystem really does not see d: z1 = N_x x
     assert_allclose(dec.T[:2] @ m["D"], 0, atol=1e-12)
+    # and the blocks are those of TAT⁻¹, TB, TE in z = Tx (T invertible)
+    assert_allclose(dec.Tinv @ dec.T, np.eye(3), atol=1e-12)
+    Ab = dec.T @ np.asarray(m["A"]) @ np.linalg.inv(dec.T)
+    for blk, want in ((dec.A11, Ab[:2, :2]), (dec.A12, Ab[:2, 2:]), (dec.A21, Ab[2:, :2]), (dec.A22, Ab[2:, 2:]),
+                      (dec.B1, (dec.T @ m["B"])[:2]), (dec.B2, (dec.T @ m["B"])[2:]), (dec.D2, TD[2:]),
+                      (dec.C11, SCT[:1, :2]), (dec.C22, SCT[1:, 2:])):
+        assert_allclose(blk, want, atol=1e-12)
+    assert_allclose(np.r_[dec.E1, dec.E2], dec.T @ np.asarray(m["E"]).ravel(), atol=1e-12)
 
 
 def test_general_construction_on_the_paper_examples_also_decouples():
