@@ -258,7 +258,11 @@ def test_one_summary_keeps_every_grid_point(tmp_path):
     for m in FLOAT_METRICS:
         assert np.isnan(single[f"{m}_std"])
         assert single[f"{m}_mean"] == single[f"{m}_p5"] == single[f"{m}_p50"] == single[f"{m}_p95"] == one[m]
-    assert (summ.drop(index=[3, 7])["rms_error_std"] > 0).all()
+    for g, rows in s.groupby("grid_point"):  # std with ddof 1 over the non-diverged samples, by hand
+        if g != 7:
+            v = rows.loc[~rows["diverged"].astype(bool), "rms_error"].to_numpy(np.float64)
+            want = np.sqrt(((v - v.mean()) ** 2).sum() / (len(v) - 1))
+            assert want > 0 and summ.loc[g, "rms_error_std"] == pytest.approx(want, rel=1e-12), g
     # the report of an interrupted study (rows for 16 of 24 grid points) keeps the other 8, empty
     out = tmp_path / "partial"
     _write_sweep(out, complete=False)
