@@ -145,9 +145,10 @@ def test_sweep_over_the_plugin_parameter_and_resume(folder, reference):
     with pytest.raises(KeyboardInterrupt):
         run_sweep(load(folder / "study.toml"), out, progress=False, on_chunk=interrupt, stream=io.StringIO())
     assert len(list((out / "chunks").glob("chunk_*.parquet"))) == 1
-    # resumed from the folder's own config.toml, whose plugin path is relative to the folder
-    assert main(["sweep", str(out / "config.toml"), "--out", str(out), "--resume"]) == 0
+    assert main(["sweep", str(folder / "study.toml"), "--out", str(out), "--resume"]) == 0
     pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), reference, check_exact=True)
+    # the folder's config.toml names the plugin relative to the folder: read from there, the same file
+    assert load(out / "config.toml")["plugins"] == [str(folder / "laws" / "my_law.py")]
 
 
 def _multiprocess_possible() -> bool:
