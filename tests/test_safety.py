@@ -112,9 +112,10 @@ def test_run_overwrite_keeps_the_users_files_in_a_results_folder(tmp_path):
     assert marker["format"] == results.FORMAT and marker["kind"] == "run"
     assert {"config.toml", "meta.json", "metrics.json", "trace.parquet"} <= set(marker["files"])
     (out / "notes.txt").write_text("mine")
-    old = (out / "meta.json").read_text()
+    first = json.loads((out / "metrics.json").read_text())
+    (out / "metrics.json").write_text("stale")  # a result of ours: the overwrite replaces it
     run(cfg, out, overwrite=True)
-    assert (out / "notes.txt").read_text() == "mine" and (out / "meta.json").read_text() != old
+    assert (out / "notes.txt").read_text() == "mine" and json.loads((out / "metrics.json").read_text()) == first
     assert "notes.txt" not in json.loads((out / results.MARKER).read_text())["files"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
 
@@ -408,7 +409,9 @@ def test_meta_is_written_after_each_chunk(study_file, tmp_path):
     run_sweep(load(study_file), out, chunk_size=1,
               on_chunk=lambda c: seen.append(json.loads((out / "meta.json").read_text())), **quiet())
     assert [m["chunks_done"] for m in seen] == [1, 2, 3, 4]
-    assert all(m["complete"] is False and m["run_seconds"] > 0 for m in seen)
+    assert all(m["complete"] is False for m in seen)
+    runs = [m["run_seconds"] for m in seen]  # cumulative: every chunk adds its time
+    assert 0 < runs[0] and all(a < b for a, b in zip(runs, runs[1:]))
     assert [m["samples_computed"] for m in seen] == [1, 2, 3, 4]
 
 
