@@ -38,7 +38,6 @@ NOISE, SENSOR = 1e-3, 1e-3  # --noise: uniform ±1e-3 on y from a 1 kHz sensor
 # same trajectory (XLA's sin is slower on larger arguments, so a step's cost depends a little on where
 # in the run it is); --dt semi_implicit=3e-3 gives the step the semi-implicit scheme converges at.
 DT = {"rk4": 1e-4, "semi_implicit": 1e-4, "imex3": 1e-4}
-BATCHING = {"soa": "smojax.numerics.soa", "jax": "jax"}  # the module whose `vmap` batches a sample's function
 
 
 def overrides(scheme: str, dt: float, steps: int, n: int, shared_phase: bool, noise: bool) -> dict:
@@ -176,8 +175,6 @@ def _option(text: str):
 
 
 def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None, batching="soa"):
-    import importlib
-
     import numpy as np
 
     from smojax.config import load
@@ -193,7 +190,7 @@ def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None, ba
     import jax.numpy as jnp
 
     sim = exp.simulator(n_steps=steps, dtype=jnp.float64 if dtype == "float64" else jnp.float32)
-    runner = ChunkRunner(sim, study.sample, base, batch=n, dtype=jdt, batching=importlib.import_module(BATCHING[batching]).vmap)
+    runner = ChunkRunner(sim, study.sample, base, batch=n, dtype=jdt, batching=batching)
     if xla:  # ChunkRunner.compile with these compiler options added to (or replacing) its own
         import jax
 
@@ -203,7 +200,7 @@ def build(scheme, dtype, n, steps, shared_phase, noise, xla=None, extra=None, ba
         t0 = time.perf_counter()
         idx = jax.ShapeDtypeStruct((runner.batch,), runner.index_dtype, sharding=runner.sharded)
         with jax.enable_x64(runner.x64):
-            runner._compiled = runner._fn.lower(idx, runner._shared).compile(compiler_options=xla)
+            runner._compiled = runner._fn.lower(idx, runner._shared, runner._one).compile(compiler_options=xla)
         runner.compile_seconds = time.perf_counter() - t0
     else:
         runner.compile()
@@ -224,8 +221,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--dt", nargs="*", default=[], metavar="SCHEME=DT", help="another step for a scheme")
     ap.add_argument("--xla", nargs="*", default=[], metavar="OPTION=VALUE",
                     help="XLA compiler options, e.g. xla_cpu_enable_fast_math=true")
-    ap.add_argument("--batching", nargs="+", default=["soa"], choices=sorted(BATCHING),
-                    help="soa: smojax.numerics.soa.vmap (what studies run); jax: jax.vmap, the states interleaved")
+    ap.add_argument("--batching", nargs="+", default=["soa"], choices=("soa", "vmap"),
+                    help="solver.batching: soa (structure of arrays, polynomial sines, the fast option) or vmap "
+                         "(jax.vmap of the physics as written, the default)")
     ap.add_argument("--hlo", action="store_true", help="op counts of each compiled step")
     ap.add_argument("--dump-hlo", type=Path, default=None, help="write each optimised HLO text here")
     a = ap.parse_args(argv)

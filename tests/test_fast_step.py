@@ -1,6 +1,6 @@
 """The pieces that make the scanned step fast keep it the same step: the disturbance's shared
 form, the written-out products, materialised values, the semi-implicit step's J, a 32-bit float32
-program."""
+program; the rewriting (`once`) only where a study asks for it (`solver.batching = "soa"`)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,7 +11,8 @@ from smojax import Experiment, load_config
 from smojax.dynamics import signals
 from smojax.dynamics import simulate as sim
 from smojax.engine.runner import ChunkRunner
-from smojax.numerics.smallmat import MAX_EXPANDED, materialize, matvec, once
+from smojax.numerics.smallmat import MAX_EXPANDED, materialize, matvec, once, reused
+from smojax.numerics.soa import BATCHINGS
 from smojax.config.study import parse_study
 
 EX61 = "experiments/paper/ex61_fault1.toml"
@@ -48,6 +49,51 @@ def test_once_is_the_same_function_with_each_transcendental_materialised():
     assert_allclose(np.asarray(jax.vmap(g, in_axes=(0, None))(xs, p)), np.asarray(jax.vmap(f, in_axes=(0, None))(xs, p)))
     eqns = jax.make_jaxpr(g)(x, p).jaxpr.eqns
     assert [e.primitive.name for e in eqns].count("div") == 2 and not any(e.primitive.name == "jit" for e in eqns)
+
+
+def _names(jaxpr):
+    """The primitive names of a jaxpr and of every program nested in it."""
+    out = []
+    for e in jaxpr.eqns:
+        out.append(e.primitive.name)
+        for v in e.params.values():
+            inner = getattr(v, "jaxpr", v)
+            if hasattr(inner, "eqns"):
+                out += _names(inner)
+    return out
+
+
+def test_once_rewrites_scan_bodies_and_computes_reused_values_once():
+    """Inside a scan: the sine by polynomial (no sin op left), the sine and the `reused` value each
+    divided once by the traced 1, the label gone; the values those of the plain function."""
+    def f(x):
+        def body(c, k):
+            s = reused(c * k + 1.0)
+            return c + 0.1 * jnp.sin(s) * s, s
+        return jax.lax.scan(body, x, jnp.arange(1.0, 6.0))
+
+    one, x = jnp.float64(1.0), jnp.float64(0.3)
+    names = _names(jax.make_jaxpr(once(f, one))(x).jaxpr)
+    assert "sin" not in names and "name" not in names and names.count("div") == 2, names
+    assert "name" in _names(jax.make_jaxpr(f)(x).jaxpr)  # the label is in the plain program, and nothing else
+    got, want = once(f, one)(x), f(x)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-15)
+
+
+def test_only_the_soa_batching_rewrites_the_physics():
+    """A study's program: the plant's and the observer's sines as XLA's `sin` by default ("vmap"),
+    none left with "soa" (all by polynomial) — from the same simulator."""
+    exp = Experiment(load_config(EX61, {"solver.t_final": 0.01, "metrics.t_eval": 0.0, "metrics.t_end": 0.01}))
+    cfg = dict(exp.cfg, sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
+    study = parse_study(cfg, exp.base_params())
+    names = {}
+    for b in BATCHINGS:
+        r = ChunkRunner(exp.simulator(), study.sample, exp.base_params(), batch=4, batching=b)
+        names[b] = _names(jax.make_jaxpr(r._fn)(np.arange(4), r._shared, r._one).jaxpr)
+    assert names["vmap"].count("sin") >= 4 and "name" in names["vmap"]  # sin x₃, sin u, sin ωt; the labels
+    assert "sin" not in names["soa"] and "cos" not in names["soa"] and "name" not in names["soa"]
+    assert names["soa"].count("div") > names["vmap"].count("div") + 8  # each reused value and sine once
 
 
 @pytest.mark.parametrize("shape", [(3, 3), (2, 3), (1, 1), (4, 2), (2, MAX_EXPANDED + 1), (3, 0)])
@@ -105,16 +151,17 @@ def test_semi_implicit_gain_against_forward_mode_through_the_observer_step():
     assert 2.5 < errs[0] / errs[1] < 6, errs  # relative error O(dt²): J itself is O(dt)
 
 
-def test_float32_chunk_program_is_32_bit_throughout():
+@pytest.mark.parametrize("batching", BATCHINGS.names())
+def test_float32_chunk_program_is_32_bit_throughout(batching):
     cfg = dict(load_config(EX61, {"solver.t_final": 0.01, "metrics.t_eval": 0.0, "metrics.t_end": 0.01,
                                   "noise.kind": "uniform", "noise.amplitude": 1e-3}),
                sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
     exp = Experiment(cfg)
     study = parse_study(cfg, exp.base_params())
-    for scheme in ("rk4", "semi_implicit"):
+    for scheme in ("rk4", "semi_implicit") if batching == "vmap" else ("semi_implicit",):  # (its plant: rk4)
         exp.cfg["solver"]["scheme"] = scheme
         runner = ChunkRunner(exp.simulator(dtype=np.float32), study.sample, exp.base_params(), batch=4,
-                             devices=jax.devices()[:1], dtype=np.float32)
+                             devices=jax.devices()[:1], dtype=np.float32, batching=batching)
         runner.compile()
         text = runner._compiled.as_text()
         assert "f64" not in text, f"{scheme}: a float64 value in the float32 program"

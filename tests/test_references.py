@@ -1,6 +1,7 @@
 """The scanned simulation against independent references: the matrix exponential of a linear plant
 and observer, the empirical order of every scheme, a NumPy RK4 of Example 6.1, per-sample steps and
-float32."""
+float32; the references on both batchings a study can choose (`solver.batching`: "vmap", the physics
+as written, and "soa", the structure-of-arrays rewriting with polynomial sines)."""
 import dataclasses
 
 import jax
@@ -12,9 +13,21 @@ from numpy.testing import assert_allclose
 from smojax import SCHEMES, Experiment, load_config, make_simulator
 from smojax.engine.runner import ChunkRunner
 from smojax.config.study import parse_study
+from smojax.numerics.soa import BATCHINGS
 from tables import RTOL
 
 EX61 = "experiments/paper/ex61_fault1.toml"
+
+
+def batched(sim, batching: str):
+    """jit of `sim` over params with a leading sample axis, batched as a study with
+    `solver.batching = batching` batches it."""
+    fn = jax.jit(lambda p, one: BATCHINGS[batching].vmap(sim, 0, one)(p))
+    return lambda p: fn(p, np.float64(1.0))
+
+
+def one_sample(params):
+    return jax.tree.map(lambda a: np.asarray(a)[None], params)
 
 
 # ---------------------------------------------------------------- a linear plant with ρ = 0 against expm
@@ -37,12 +50,13 @@ def linear():
     return e, params, M, y0
 
 
-def _linear_error(linear, scheme, dt):
+def _linear_error(linear, scheme, dt, batching="vmap"):
     e, params, M, y0 = linear
     sim = make_simulator(e.system, e.decoupled, fault_kind="none", noise_kind="none", scheme=scheme,
                          n_steps=int(round(1.0 / dt)), t_final=1.0, record_every=1)
-    _, tr = jax.jit(sim)(dict(params, dt=np.float64(dt)))
-    got = np.c_[np.asarray(tr["x"]), np.asarray(tr["zhat"])]
+    _, tr = batched(sim, batching)(one_sample(dict(params, dt=np.float64(dt))))
+    tr = jax.tree.map(lambda a: np.asarray(a)[0], tr)
+    got = np.c_[tr["x"], tr["zhat"]]
     want = np.array([sla.expm(M * t) @ y0 for t in np.asarray(tr["t"])])
     return np.max(np.abs(got - want))
 
@@ -52,10 +66,13 @@ def test_linear_plant_and_observer_match_expm(linear):
         assert _linear_error(linear, scheme, 1e-3) < 1e-10, scheme  # RK4: ≈ 2e-11 at dt = 1e-3
 
 
-@pytest.mark.parametrize("scheme", sorted(SCHEMES))
-def test_empirical_order_of_each_scheme_on_the_linear_system(linear, scheme):
+# "soa" on one scheme of each kind of step (explicit stages, held injections, imex stages): heun and
+# euler run rk4's code, and each program costs seconds to compile
+@pytest.mark.parametrize("scheme, batching", [(s, "vmap") for s in sorted(SCHEMES)]
+                         + [(s, "soa") for s in ("imex3", "rk4", "semi_implicit")])
+def test_empirical_order_of_each_scheme_on_the_linear_system(linear, scheme, batching):
     """The error against expm falls as dtᵖ with p the tableau's order (ρ = 0: nothing is held)."""
-    errs = [_linear_error(linear, scheme, dt) for dt in (0.02, 0.01, 0.005)]
+    errs = [_linear_error(linear, scheme, dt, batching) for dt in (0.02, 0.01, 0.005)]
     order = np.log2(errs[1] / errs[2])
     assert abs(order - SCHEMES[scheme].order) < 0.15, (scheme, errs)
 
@@ -140,7 +157,10 @@ def numpy_example_61(phases, dt, t_final, t_eval, t0):
                 state_rms_error=np.sqrt(sse_z / count))
 
 
-def test_example_61_against_a_numpy_rk4_of_64_samples():
+@pytest.fixture(scope="module")
+def example_61_numpy_and_smojax():
+    """Example 6.1 on 64 samples of random phases, 1 s at dt = 1e-4: the NumPy RK4 and smojax's rk4
+    scheme on each batching."""
     dt, t_final, t_eval, t0 = 1e-4, 1.0, 0.5, 0.2
     exp = Experiment(load_config(EX61, {"solver.scheme": "rk4", "solver.dt": dt, "solver.t_final": t_final,
                                         "metrics.t_eval": t_eval, "metrics.t_end": t_final, "fault.t0": t0}))
@@ -148,11 +168,26 @@ def test_example_61_against_a_numpy_rk4_of_64_samples():
     p = exp.base_params()
     batch = jax.tree.map(lambda a: np.broadcast_to(a, (64,) + np.shape(a)), p)
     batch["disturbance"] = dict(batch["disturbance"], phase=phases[:, None, :])
-    got, _ = jax.jit(jax.vmap(exp.simulator()))(batch)
-    want = numpy_example_61(phases, dt, t_final, t_eval, t0)
+    got = {b: jax.tree.map(np.asarray, batched(exp.simulator(), b)(batch)[0]) for b in BATCHINGS}
+    return numpy_example_61(phases, dt, t_final, t_eval, t0), got
+
+
+@pytest.mark.parametrize("batching", BATCHINGS.names())
+def test_example_61_against_a_numpy_rk4_of_64_samples(example_61_numpy_and_smojax, batching):
+    want, got = example_61_numpy_and_smojax
     for k, v in want.items():
-        assert_allclose(np.asarray(got[k]), v, rtol=1e-9, err_msg=k)
+        assert_allclose(got[batching][k], v, rtol=1e-9, err_msg=k)
     assert np.ptp(want["rms_error"]) > 0.1 * np.mean(want["rms_error"])  # the phases matter
+
+
+def test_the_batchings_agree_on_example_61(example_61_numpy_and_smojax):
+    """"soa" is "vmap" to round-off: the mean squares to 1e-10 (measured: 2e-12), the maximum and the
+    total variation of the error, which amplify round-off (a sum of |Δe| over 5 000 steps), to 1e-9
+    (measured: 1e-10 and 5e-10, as far as each is from NumPy's RK4)."""
+    _, got = example_61_numpy_and_smojax
+    for k, rtol in (("rms_error", 1e-10), ("state_rms_error", 1e-10), ("max_error", 1e-9), ("chatter_tv", 1e-9)):
+        assert_allclose(got["soa"][k], got["vmap"][k], rtol=rtol, err_msg=k)
+    assert not all(np.array_equal(got["soa"][k], got["vmap"][k]) for k in got["soa"])  # two programs
 
 
 # ---------------------------------------------------------------- per-sample dt, float32

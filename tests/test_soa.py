@@ -66,7 +66,8 @@ def test_in_axes_other_than_0_or_none_are_refused():
 
 def test_a_study_chunk_is_the_same_with_either_batching():
     """Example 6.1 with noise and per-sample phases, 8 samples over 0.2 s, the semi-implicit scheme
-    (RK4 for the plant, forward-mode derivatives of f̄ in the observer's step)."""
+    (RK4 for the plant, forward-mode derivatives of f̄ in the observer's step): `solver.batching`
+    "soa" (`soa.vmap` of the rewritten step, `smallmat.once`) against "vmap"."""
     over = {"solver.scheme": "semi_implicit", "solver.dt": 1e-3, "solver.t_final": 0.2, "metrics.t_eval": 0.05,
             "metrics.t_end": 0.2, "fault.t0": 0.0, "noise.kind": "uniform", "noise.amplitude": 1e-3}
     cfg = dict(load_config("experiments/paper/ex61_fault1.toml", over),
@@ -74,10 +75,10 @@ def test_a_study_chunk_is_the_same_with_either_batching():
     exp = Experiment(cfg)
     study = parse_study(cfg, exp.base_params())
     out = {}
-    for batching in (jax.vmap, soa.vmap):
+    for batching in ("vmap", "soa"):
         r = ChunkRunner(exp.simulator(), study.sample, exp.base_params(), batch=8, batching=batching)
         out[batching] = ChunkRunner.result(r.submit(np.arange(8)))
-    (m_jax, d_jax), (m_soa, d_soa) = out[jax.vmap], out[soa.vmap]
+    (m_jax, d_jax), (m_soa, d_soa) = out["vmap"], out["soa"]
     assert set(m_jax) == set(m_soa)
     for k in m_jax:
         assert_allclose(m_soa[k], m_jax[k], rtol=1e-9, atol=1e-15, err_msg=k)

@@ -15,7 +15,8 @@
 `model` (`Model`) holds the nominal observer model and the plant as this sample really is, plus
 the static choices (scheme, kinds, metric window, step grid, the observer's implementation). `make_simulator` closes over what is static and
 returns `simulate(params) -> (metrics, trace)`; it never knows it is batched: `jax.vmap(simulate)`
-over a params pytree with a leading sample axis runs many.
+over a params pytree with a leading sample axis runs many (a study may batch and rewrite it for
+speed from outside: `solver.batching`, `smojax.numerics.soa.BATCHINGS`).
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ from smojax.dynamics.metrics import MetricSpec
 from smojax.dynamics.observer import observer_rhs, sigmas
 from smojax.dynamics.sampled import DISCRETISATIONS, IMPLEMENTATIONS, Discretisation
 from smojax.dynamics.schemes import SCHEMES, ButcherTableau, Scheme, sliding_gains
-from smojax.numerics.smallmat import materialize, matvec as mv, once
+from smojax.numerics.smallmat import matvec as mv, reused
 from smojax.model.system import System
 from smojax.dynamics.timegrid import GRIDS, StepGrid
 
@@ -109,16 +110,15 @@ _pytree(Stage)
 
 def rk_step(tableau: ButcherTableau, rhs: Callable, t, y, dt):
     """One explicit Runge–Kutta step of y' = rhs(t, y, i)[0] (a pytree y; i the stage index).
-    Returns (y₁, [aux of each stage]). Each stage's derivative and aux are computed once
-    (`smallmat.materialize`): every later stage and the step's end read them."""
+    Returns (y₁, [aux of each stage]). Every later stage and the step's end read each stage's
+    derivative and aux (`smallmat.reused`)."""
     ks, aux = [], []
-    one = dt / dt
     for i in range(tableau.stages):
         yi = y
         for a, kj in zip(tableau.a[i], ks):
             if a:
                 yi = jax.tree.map(lambda u, v, a=a: u + (dt * a) * v, yi, kj)
-        ki, ai = materialize(rhs(t + tableau.c[i] * dt, yi, i), one)
+        ki, ai = reused(rhs(t + tableau.c[i] * dt, yi, i))
         ks.append(ki)
         aux.append(ai)
     incr = jax.tree.map(lambda *k: sum(b * kk for b, kk in zip(tableau.b, k) if b), *ks)
@@ -140,14 +140,13 @@ def plant_rhs(model: Model, params, t, x, ny, buffer):
 
 def _plant_step(model: Model, params, state: State, t, dt):
     """x over [t, t + dt] with the scheme's tableau, and the stage values the observer sees."""
-    rhs = once(lambda ts, x: plant_rhs(model, params, ts, x, state.noise, state.sensor), model.one)
-    return rk_step(model.scheme.tableau, lambda ts, x, i: rhs(ts, x), t, state.x, dt)
+    rhs = lambda ts, x, i: plant_rhs(model, params, ts, x, state.noise, state.sensor)  # noqa: E731
+    return rk_step(model.scheme.tableau, rhs, t, state.x, dt)
 
 
 def _fbar(model: Model, t, zh, u):
     """f̄ = T f(T⁻¹ẑ, u, t) with the nominal coefficients: the observer's copy of the nonlinearity."""
-    f = once(model.system.nonlinearity, model.one)
-    return mv(model.dec.T, f(mv(model.dec.Tinv, zh), u, t, model.coeffs))
+    return mv(model.dec.T, model.system.nonlinearity(mv(model.dec.Tinv, zh), u, t, model.coeffs))
 
 
 def _observer_step(model: Model, des, t, zh, q, stages, dt, w=None):
@@ -251,8 +250,8 @@ def _imex_advance(model: Model, params, state: State, k, t, dt, v_end):
         ws.append(w)
         if not last:
             st = stages[i]
-            Fs.append(materialize(observer_rhs(des, dec, _fbar(model, t + ark.c[i] * dt, zi, st.u), zi, st.v, st.u,
-                                               0.0, 0.0), model.one))
+            Fs.append(reused(observer_rhs(des, dec, _fbar(model, t + ark.c[i] * dt, zi, st.u), zi, st.v, st.u,
+                                          0.0, 0.0)))
     s1, s2 = sigmas(des, dec, state.zhat, stages[0].v)
     w1 = sum(b * w[0] for b, w in zip(AI[-1][1:], ws[1:]) if b)
     fa_mean = sum(b * st.fault for b, st in zip(AE[-1], stages) if b)
@@ -365,7 +364,7 @@ def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: 
     return Model(dec=dec_t, coeffs={k: jnp.asarray(v, dtype) for k, v in coeffs.items()}, plant=plant,
                  disturbance=signals.disturbance_terms(params["disturbance"]), held=held, system=system,
                  scheme=sch, fault_kind=fault_kind, noise_kind=noise_kind, metrics=metrics, t_final=t_final,
-                 grid=grid, discretisation=disc, sampled_const=const, one=params["dt"] / params["dt"])
+                 grid=grid, discretisation=disc, sampled_const=const)
 
 
 def initial_state(model: Model, params, dtype, max_delay: int = 0) -> State:

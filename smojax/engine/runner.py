@@ -1,11 +1,13 @@
-"""Vectorised chunk runner: `jit(soa.vmap(simulate))` over a fixed batch of sample indices, sharded over devices.
+"""Vectorised chunk runner: `jit(vmap(simulate))` over a fixed batch of sample indices, sharded over devices.
 
 The compiled program takes the chunk's global sample indices (integers, sharded over the devices) and
 the shared params of one sample (replicated); each sample's varied leaves and noise key are drawn
 in the program itself from its index (`Study.sample`). So a chunk's rows are a function of its
 sample indices only, whatever the chunk size, the device count or the process that runs it.
 The batch is padded to a fixed size (a multiple of the device count), so one compiled program runs
-every chunk of a study, the short last one included.
+every chunk of a study, the short last one included. How one sample's function is batched is the
+study's `solver.batching` (`soa.BATCHINGS`): `jax.vmap` of the physics as written, or the faster
+structure-of-arrays rewriting, applied here, from outside the physics.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import jax
 import numpy as np
 
 from smojax.engine import distributed
-from smojax.numerics import soa
+from smojax.numerics.soa import BATCHINGS, Batching
 
 
 def _has_avx512() -> bool:
@@ -85,12 +87,12 @@ class ChunkRunner:
     simulate: `params -> (metrics, trace)` of one sample (`Experiment.simulator()`).
     sample:   `(i, shared) -> (columns, params)`, traceable (`Study.sample`).
     shared:   one sample's full params dict (`Experiment.base_params()`), cast to `dtype`.
-    batching: how one sample's function is batched: `soa.vmap` (one (samples,) array per element of
-              every small per-sample array), or `jax.vmap` (the same numbers to round-off).
+    batching: how one sample's function is batched: a name of `soa.BATCHINGS` (`solver.batching`;
+              "vmap", the reference, or "soa", the faster rewriting) or a `soa.Batching`.
     """
 
     def __init__(self, simulate: Callable, sample: Callable, shared: dict, batch: int, devices=None,
-                 dtype=np.float64, batching: Callable = soa.vmap):
+                 dtype=np.float64, batching: str | Batching = "vmap"):
         self.devices = list(devices if devices is not None else jax.devices())
         # A float32 study is traced with x64 off, so that every default dtype inside the simulation
         # (zeros, PRNG draws, Python scalars) is 32-bit too; its sample index is then int32.
@@ -102,13 +104,16 @@ class ChunkRunner:
         self.replicated = distributed.sample_sharding(self.devices, replicated=True)
         self.mesh = self.sharded.mesh
         self._shared = jax.device_put(cast_params(shared, dtype), self.replicated)
+        self.batching = batching if isinstance(batching, Batching) else BATCHINGS[batching]
+        # a 1 the compiler cannot fold: an input of the program (`Batching`)
+        self._one = jax.device_put(np.ones((), dtype), self.replicated)
 
-        def one(i, s):
+        def per_sample(i, s):
             cols, params = sample(i, s)
             return simulate(params)[0], cols
 
-        self._fn = jax.jit(batching(one, in_axes=(0, None)), in_shardings=(self.sharded, self.replicated),
-                           out_shardings=self.sharded)
+        self._fn = jax.jit(lambda i, s, one: self.batching.vmap(per_sample, (0, None), one)(i, s),
+                           in_shardings=(self.sharded, self.replicated, self.replicated), out_shardings=self.sharded)
         self._compiled = None
         self.compile_seconds = None
 
@@ -117,7 +122,7 @@ class ChunkRunner:
         t0 = time.perf_counter()
         idx = jax.ShapeDtypeStruct((self.batch,), self.index_dtype, sharding=self.sharded)
         with jax.enable_x64(self.x64):
-            self._compiled = _compile(self._fn.lower(idx, self._shared), self.devices)
+            self._compiled = _compile(self._fn.lower(idx, self._shared, self._one), self.devices)
         self.compile_seconds = time.perf_counter() - t0
         return self.compile_seconds
 
@@ -133,7 +138,8 @@ class ChunkRunner:
         idx = np.concatenate([samples, np.repeat(samples[-1:], self.batch - n)]).astype(self.index_dtype)
         # Each process puts only the indices of its own devices (no cross-process check, unlike
         # device_put), so in a multi-process run it computes only its own samples.
-        return n, self._compiled(distributed.shard_samples(lambda rows: rows, idx, self.sharded), self._shared)
+        return n, self._compiled(distributed.shard_samples(lambda rows: rows, idx, self.sharded), self._shared,
+                                 self._one)
 
     @staticmethod
     def result(handle) -> tuple[dict, dict]:

@@ -1,26 +1,34 @@
-"""Small dense algebra and fusion control for the scanned step, written for XLA:CPU under `vmap`.
+"""Small dense algebra for the scanned step, and the rewriting that makes it fast on XLA:CPU.
 
 The physics is written for one sample and batched by `vmap`, so a product of a few-state matrix
 with a state vector becomes a batched dot of a (samples, n) array with an (n, m) one. XLA:CPU calls
 a GEMM routine for each such dot (tens of them per step) and changes the layout around it, and a
-call is a wall no elementwise fusion crosses. Written as a sum of n scaled columns the product is
-elementwise: it fuses with the code around it and vectorises over the samples.
+call is a wall no elementwise fusion crosses. Written as a sum of n scaled columns (`matvec`) the
+product is elementwise: it fuses with the code around it and vectorises over the samples.
 
 Fusing has its own cost: XLA:CPU counts sin and cos as cheap, and recomputes a value in every
 fusion that reads it (and, inside a fusion producing a (samples, n) array, once per component).
-`materialize` marks the values that many consumers read (each Runge–Kutta stage's derivative and
-the plant's stage outputs) so that they are computed once, and `once` does it for every
-transcendental op inside a function the step calls (a plant's f, a fault, the input law): measured
-on Example 6.1's RK4 step, 57 sine evaluations per sample-step become 20 and the step 1.4× faster.
-`once` also computes those sines and cosines by polynomial (`fastmath`), which is what XLA:CPU's
-own sin costs ten times over: the step 2.9× faster again.
+The physics only labels the values that many later computations read (`reused`: each Runge–Kutta
+stage's derivative and the plant's stage outputs), which changes nothing in its own program.
+`once`, the rewriting the engine applies on the fast path (`soa.BATCHINGS["soa"]`), computes those
+labelled values and the result of every transcendental op once (`materialize`): measured on
+Example 6.1's RK4 step, 57 sine evaluations per sample-step become 20 and the step 1.4× faster.
+`once` also computes the sines and cosines by polynomial (`fastmath`), which is what XLA:CPU's own
+sin costs ten times over: the step 2.9× faster again.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 from smojax.numerics import fastmath
+
+# What of JAX's internal program format (jaxprs) `evaluate` and `once` rely on, beyond the primitive
+# names below: checked against the installed JAX by tests/test_jax_internals.py.
+JAX_INTERNALS = ("jax.extend.core.Literal", "jax.extend.core.ClosedJaxpr", "jax.make_jaxpr",
+                 "jax.ad_checkpoint.checkpoint_name", "eqn.primitive", "eqn.params", "eqn.invars", "eqn.outvars",
+                 "eqn.ctx.manager", "primitive.get_bind_params", "primitive.bind", "primitive.multiple_results")
 
 MAX_EXPANDED = 16  # contractions over more columns stay dots
 
@@ -38,6 +46,16 @@ def matvec(A, x):
     for j in range(1, A.shape[1]):
         out = out + A[:, j] * x[j]
     return out
+
+
+REUSED = "smojax.reused"  # the label of `reused` values (a `checkpoint_name`)
+
+
+def reused(tree):
+    """`tree` itself, labelled as a value that many later computations read (each Runge–Kutta
+    stage's derivative, say). The label (`jax.ad_checkpoint.checkpoint_name`) is all: the program,
+    its numbers and its derivatives are those of `tree`; `once` computes each labelled value once."""
+    return jax.tree.map(lambda a: checkpoint_name(a, REUSED), tree)
 
 
 def materialize(tree, one):
@@ -77,25 +95,34 @@ def evaluate(jaxpr, consts, args, apply):
 
 
 POLYNOMIAL = {"sin": fastmath.sin, "cos": fastmath.cos}  # XLA:CPU's cost 10×: by polynomial
+INLINED = {"jit": "jaxpr", "closed_call": "call_jaxpr"}  # nested programs evaluated in place
+PRIMITIVES = (*TRANSCENDENTAL, *INLINED, "name", "scan")  # every primitive name `once` looks up
 
 
 def once(fn, one):
-    """`fn` with the result of every transcendental op in it (a plant's sin x, a fault's sin u, a
-    law's tanh) computed once (`materialize`), wherever it is used, and its sines and cosines by
-    `fastmath`'s polynomials: `fn` is traced to a jaxpr and evaluated op by op, nested `jit`s
-    inlined. The same function, value (to an ulp of each sine) and gradient."""
+    """`fn` with every `reused` value and the result of every transcendental op in it (a plant's
+    sin x, a fault's sin u, a law's tanh) computed once (`materialize`), wherever it is used, and
+    its sines and cosines by `fastmath`'s polynomials: `fn` is traced to a jaxpr and evaluated op by
+    op, nested `jit`s inlined and `scan` bodies rewritten alike (other nested programs run as they
+    are). `one` is a traced 1 the compiler cannot fold (`materialize`). The same function, value (to
+    an ulp of each sine) and gradient."""
     def apply(eqn, ins):
-        if eqn.primitive.name in ("jit", "pjit"):
-            inner = eqn.params["jaxpr"]
+        name = eqn.primitive.name
+        if name in INLINED:
+            inner = eqn.params[INLINED[name]]
             return evaluate(inner.jaxpr, inner.consts, ins, apply)
+        if name == "scan":
+            return _scan(eqn, ins, apply)
+        if name == "name" and eqn.params["name"] == REUSED:
+            return [materialize(ins[0], one)]
         params = eqn.primitive.get_bind_params(eqn.params)
         with eqn.ctx.manager:
-            if eqn.primitive.name in POLYNOMIAL and params.get("accuracy") is None:
-                outs = POLYNOMIAL[eqn.primitive.name](*ins)
+            if name in POLYNOMIAL and params.get("accuracy") is None:
+                outs = POLYNOMIAL[name](*ins)
             else:
                 outs = eqn.primitive.bind(*ins, **params)
         outs = outs if eqn.primitive.multiple_results else [outs]
-        return [materialize(o, one) for o in outs] if eqn.primitive.name in TRANSCENDENTAL else outs
+        return [materialize(o, one) for o in outs] if name in TRANSCENDENTAL else outs
 
     def wrapped(*args):
         flat, tree = jax.tree.flatten(args)
@@ -104,3 +131,19 @@ def once(fn, one):
         return jax.tree.unflatten(jax.tree.structure(out_shape), outs)
 
     return wrapped
+
+
+def _scan(eqn, ins, apply):
+    """A `scan` whose body is evaluated by `apply` (op by op, as the program around it)."""
+    p = eqn.params
+    body, nc, ncar = p["jaxpr"], p["num_consts"], p["num_carry"]
+    consts, init, xs = ins[:nc], ins[nc:nc + ncar], ins[nc + ncar:]
+
+    def f(carry, x):
+        outs = evaluate(body.jaxpr, body.consts, [*consts, *carry, *x], apply)
+        return outs[:ncar], outs[ncar:]
+
+    with eqn.ctx.manager:
+        carry, ys = jax.lax.scan(f, list(init), list(xs), length=p["length"], reverse=p["reverse"],
+                                 unroll=p["unroll"])
+    return [*carry, *ys]

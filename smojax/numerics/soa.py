@@ -28,6 +28,8 @@ functions are inlined), so it is for running studies, not for differentiating th
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +37,8 @@ import numpy as np
 from jax import lax
 from jax.extend import core
 
-from smojax.numerics.smallmat import evaluate
+from smojax.numerics.smallmat import evaluate, once
+from smojax.registry import Registry
 
 MAX_ELEMENTS = 16  # a batched value of more elements stays one (samples, *shape) array
 
@@ -44,13 +47,12 @@ ELEMENTWISE = frozenset({
     "is_finite", "exp", "exp2", "log", "log1p", "expm1", "tanh", "logistic", "sin", "cos", "tan", "asin",
     "acos", "atan", "atan2", "sinh", "cosh", "asinh", "acosh", "atanh", "sqrt", "rsqrt", "cbrt", "abs",
     "integer_pow", "square", "eq", "ne", "lt", "le", "gt", "ge", "and", "or", "not", "xor", "select_n",
-    "convert_element_type", "nextafter", "erf", "erfc", "erf_inv", "copy", "copy_p", "clamp",
+    "convert_element_type", "nextafter", "erf", "erfc", "erf_inv", "copy", "clamp",
     "reduce_precision", "shift_left", "shift_right_logical", "shift_right_arithmetic", "stop_gradient"})
 REDUCTIONS = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
               "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or}
-INLINED = {"pjit": "jaxpr", "jit": "jaxpr", "closed_call": "call_jaxpr", "core_call": "call_jaxpr",
-           "custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr", "custom_vjp_call_jaxpr": "fun_jaxpr",
-           "checkpoint": "jaxpr", "remat": "jaxpr"}
+INLINED = {"jit": "jaxpr", "closed_call": "call_jaxpr", "custom_jvp_call": "call_jaxpr",
+           "custom_vjp_call": "call_jaxpr", "remat2": "jaxpr"}  # nested programs evaluated in place
 
 
 class Soa:
@@ -331,7 +333,17 @@ def _scan(eqn, ins, B):
 
 
 RULES = {**{n: _elementwise for n in ELEMENTWISE}, **{n: _reduction for n in REDUCTIONS}, **SHAPE_RULES,
-         "dot_general": _dot_general, "scan": _scan}
+         "dot_general": _dot_general, "scan": _scan,
+         "name": lambda eqn, ins, B: [ins[0]]}  # a label (`smallmat.reused`): the value itself
+# Every primitive name this module looks up, and the parameters its rules read: checked against the
+# installed JAX by tests/test_jax_internals.py, so that a JAX that renames one fails there.
+PRIMITIVES = tuple(RULES) + tuple(INLINED)
+PARAMS = {"dot_general": ("dimension_numbers",), "scan": ("jaxpr", "num_consts", "num_carry", "length", "reverse",
+                                                          "unroll"),
+          "broadcast_in_dim": ("shape", "broadcast_dimensions"), "reshape": ("new_sizes",),
+          "squeeze": ("dimensions",), "transpose": ("permutation",), "concatenate": ("dimension",),
+          "slice": ("start_indices", "limit_indices", "strides"), "rev": ("dimensions",), "reduce_sum": ("axes",),
+          **{name: (param,) for name, param in INLINED.items()}}
 
 
 def _eval(jaxpr, consts, args, B):
@@ -379,3 +391,25 @@ def vmap(fn, in_axes=0):
         return jax.tree.unflatten(jax.tree.structure(out_shape), res)
 
     return batched
+
+
+# ------------------------------------------------------------------ the batchings a study can choose
+
+@dataclass(frozen=True)
+class Batching:
+    """How a study batches one sample's function (`solver.batching`). `vmap(fn, in_axes, one)` is
+    `jax.vmap(fn, in_axes)` (in_axes 0 or None per argument), the outputs with the sample axis first;
+    `one` is a traced 1 that the compiler cannot fold (an input of the compiled program), for a
+    batching that needs one (`smallmat.materialize`)."""
+
+    name: str
+    vmap: Callable
+    summary: str
+
+
+BATCHINGS = Registry("solver.batching")
+BATCHINGS.register(Batching("vmap", lambda fn, in_axes, one: jax.vmap(fn, in_axes=in_axes),
+                            "jax.vmap of the physics as written: the reference"))
+BATCHINGS.register(Batching("soa", lambda fn, in_axes, one: vmap(once(fn, one), in_axes),
+                            "structure of arrays (`vmap`), sines and cosines by polynomial and the step's "
+                            "reused values computed once (`smallmat.once`): the same numbers to round-off"))
