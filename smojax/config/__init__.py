@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from smojax.config import plugins as _plugins
+from smojax.model import paper
 from smojax.registry import ConfigError, Param, Registry
 
 __all__ = ["ConfigError", "SCHEMA", "load", "validate", "to_toml"]
@@ -248,30 +249,7 @@ class _Schema(Mapping):
 SCHEMA = _Schema(_STATIC, {"observer": _law_keys, "fault": _fault_keys, "metrics": _metric_keys})
 
 # The paper's values for each built-in system, so that a study file only states what it changes.
-PAPER = {
-    "example_6_1": {
-        "input": {"amplitude": 0.5, "frequency": 1.0, "K": [[15.0, 0.0]]},
-        "plant": {"x0": [-1.0, 0.0, 3.0]},
-        "observer": {"L1": [[6.0], [8.0]], "L2": [[1.0]], "F1": [[1.0]], "F2": [[-7.0]],
-                     "rho1": 10.0, "rho2": 10.0, "delta3": 0.01, "delta4": 0.1,
-                     "xhat0": [0.0, 0.0, 0.0]},
-        "fault": {"kind": "sin_u", "t0": 2.0},
-        "disturbance": {"amplitude": [[4.0, 1.0]], "frequency": [[5.0, 50.0]]},
-        "design": {"Q1": [[1.0, 0.0], [0.0, 1.0]], "Q2": [[2.0]], "poles1": [-5.0, -5.0], "poles2": [-2.0]},
-    },
-    "example_6_2": {
-        "input": {"amplitude": 8.0, "frequency": 1.0 / 3.0},
-        "plant": {"x0": [-5.0, -8.5, 3.0, 6.0]},
-        "observer": {"L1": [[10.75, 0.0], [2.313, 5.0], [0.0, 10.0]], "L2": [[199.0]],
-                     "F1": [[1.0, 1.0]], "F2": [[1.0]],
-                     "rho1": 8.0, "rho2": 25.0, "delta3": 0.1, "delta4": 0.02,
-                     "xhat0": [0.0, 0.0, 0.0, 0.0]},
-        "fault": {"kind": "sin", "frequency": 3.0, "t0": 2.0},
-        "disturbance": {"amplitude": [[2.0]], "frequency": [[5.0]]},
-        # the poles of the paper's A₀₁, A₀₂; place() returns its L₁ (2.3125 for its 2.313) and L₂
-        "design": {"poles1": [-1.0, -10.0, -10.0], "poles2": [-200.0]},
-    },
-}
+PAPER = paper.CONFIG
 
 
 def all_keys(sections=None) -> list[str]:

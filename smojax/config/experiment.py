@@ -22,7 +22,7 @@ from smojax.dynamics.observer import Design, check_shapes
 from smojax.model.plants import PLANTS
 from smojax.dynamics.signals import FAULT_DEFAULTS
 from smojax.dynamics.metrics import MetricSpec
-from smojax.dynamics.sampled import DISCRETISATIONS
+from smojax.dynamics.sampled import DISCRETISATIONS, implicit_discretisation
 from smojax.dynamics.schemes import SCHEMES, stability_ratio, stability_warning
 from smojax.dynamics.simulate import make_simulator
 from smojax.dynamics.timegrid import GRIDS
@@ -233,9 +233,10 @@ class Experiment:
             w = stability_warning("euler", self.design, self.decoupled, obs["sample_period"])
             if w is None:
                 return None
+            alt = implicit_discretisation(obs["discretisation"])
             return (f"the sampled observer's '{obs['discretisation']}' update at Ts = {obs['sample_period']:g} is "
                     f"past the explicit limit |λ|Ts < {w.limit:.4g} ({w.ratios('Ts')}): it chatters at the sample "
-                    "rate; use a shorter Ts or observer.discretisation = \"implicit\".")
+                    "rate; use a shorter Ts" + (f" or observer.discretisation = \"{alt}\"" if alt else "") + ".")
         w = stability_warning(self.cfg["solver"]["scheme"], self.design, self.decoupled,
                               self.grid.largest_step(self.cfg["solver"]["dt"]))
         return self.jump_warning() if w is None else w.text()

@@ -51,6 +51,12 @@ IMPLEMENTATIONS.register(Implementation("sampled", "updated once per observer.sa
 EXPLICIT_LIMIT = EULER.real_stability_limit()
 
 
+def implicit_discretisation(current: str) -> str | None:
+    """The first registered discretisation other than `current` without a stability limit (it solves
+    the injection implicitly); None where there is none."""
+    return next((d.name for d in DISCRETISATIONS.values() if d.stability_limit is None and d.name != current), None)
+
+
 def linear_part(design, dec):
     """A_o of ż̂ = A_o ẑ + (f̄ + Bu + Lv + Ēw): the observer's state matrix with its output feedback."""
     top = jnp.concatenate([dec.A11 - design.L1 @ dec.C11, dec.A12], axis=1)

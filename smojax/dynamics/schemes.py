@@ -157,8 +157,10 @@ class Scheme:
         """An `imex` scheme solves each implicit stage for w and needs a law with an implicit form and
         no internal state (a stateful law's state would need its own stage equations)."""
         if self.imex is not None and (law.implicit is None or jax.tree.leaves(law.init(np.float64))):
+            alt = implicit_alternative(self.name, law)
             raise ValueError(f"solver.scheme = {self.name!r} needs an injection law with an implicit form and no "
-                             f"internal state; {law.name!r} is not one: use solver.scheme = \"semi_implicit\"")
+                             f"internal state; {law.name!r} is not one: use "
+                             + (f"solver.scheme = \"{alt}\"" if alt else "an explicit scheme and a small dt"))
 
     def stability_limit(self, law) -> float | None:
         """|λ|dt bound of the boundary-layer mode under `law`; None where there is none."""

@@ -1,13 +1,14 @@
 """The paper's two plants as `Plant`s, through the same public API as any other plant:
 Example 6.1 (6.1)–(6.3) and the elastic-joint robot of Example 6.2 (6.9)–(6.11).
 
-Their inputs u = 0.5 sin t − 15 y₁ (6.3) and u = 8 sin(t/3) (6.15) are the config's `[input]` law
-(`config.PAPER` holds the paper's values), so a study can change them.
+Their numbers are `smojax.model.paper`'s. Their inputs u = 0.5 sin t − 15 y₁ (6.3) and
+u = 8 sin(t/3) (6.15) are the config's `[input]` law (`paper.CONFIG`), so a study can change them.
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
 
+from smojax.model import paper
 from smojax.model.system import Plant
 
 # ---------------------------------------------------------------- Example 6.1
@@ -21,13 +22,9 @@ def _f_61(t, x, u, p):
 
 EXAMPLE_6_1 = Plant(
     name="example_6_1",
-    A=[[0.0, 1.0, -0.9], [4.9, -2.0, 1.0], [-0.1, 0.0, -1.0]],
-    B=[[1.0], [1.0], [1.0]],
-    C=[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-    D=[[0.0], [1.0], [1.0]],
-    E=[5.0, 1.0, -14.0],
+    **paper.EXAMPLE_6_1,
     f=_f_61,
-    params=dict(a=0.2, b=0.2, c=0.5),
+    params=dict(paper.COEFFS_6_1),
     states=("x1", "x2", "x3"),
     outputs=("y1", "y2"),
     doc="Example 6.1 of the paper: a third-order nonlinear system (6.1)–(6.2) (n = 3, p = 2 outputs, "
@@ -42,8 +39,6 @@ def example_61(**physical) -> Plant:
 
 
 # ---------------------------------------------------------------- Example 6.2
-
-ROBOT = dict(k=2.0, F_m=1.0, F_l=0.5, J_m=1.0, J_l=2.0, m=0.15, g=9.8, l=0.3)
 
 
 def _matrices_62(p):
@@ -73,11 +68,9 @@ def _f_62(t, x, u, p):
 EXAMPLE_6_2 = Plant(
     name="example_6_2",
     matrices=_matrices_62,
-    C=[[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]],
-    D=[[0.0], [1.0], [0.0], [0.5]],
-    E=[2.929, 3.814, 4.0, 1.0],
+    **paper.EXAMPLE_6_2,
     f=_f_62,
-    params=ROBOT,
+    params=dict(paper.ROBOT),
     states=("q1", "dq1", "q2", "dq2"),
     outputs=("q1", "q2", "dq2"),
     doc="Example 6.2 of the paper: the single-link flexible-joint robot (6.9) (n = 4, "

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from smojax.config import SCHEMA
 from smojax.study.analysis import fmt
 from smojax.model.plants import PLANTS
 from smojax.report.doc import Doc
@@ -85,6 +86,16 @@ def read_folder(out_dir) -> Folder:
             kind = "run"
         notes.append(f"meta.json does not say what kind of folder this is; taken as a {kind} from its files.")
     return Folder(path=path, kind=kind, meta=meta, cfg=cfg, missing=missing, notes=notes)
+
+
+def config_or_default(cfg: dict, key: str):
+    """`config_value`, or the schema's default where an old or partial config.toml leaves the key out
+    (what the config would have held)."""
+    v = config_value(cfg, key)
+    if v is None:
+        section, name = key.split(".", 1)
+        v = SCHEMA[section][name][1]
+    return v
 
 
 def config_value(cfg: dict, key: str):

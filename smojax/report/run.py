@@ -12,8 +12,8 @@ from smojax.study.analysis import fmt
 from smojax.study.convergence import implementation, verdict
 from smojax.dynamics.metrics import BY_NAME, NAMES
 from smojax.report.doc import Doc
-from smojax.report.folder import (Folder, config_value, describe_study, describe_system, devices, missing_section,
-                            read_run_tables, seconds, study_name, versions)
+from smojax.report.folder import (Folder, config_or_default, config_value, describe_study, describe_system, devices,
+                                  missing_section, read_run_tables, seconds, study_name, versions)
 
 META_RUN = ("name", "seed", "scheme", "dtype", "devices", "smojax", "jax", "compile_seconds", "run_seconds")
 
@@ -56,7 +56,7 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
         if metrics.get("diverged"):
             doc.warn("The run diverged (a non-finite value or a state beyond the bound).")
     if df is not None:
-        band = (config_value(cfg, "metrics.band_rel") or 1.0) * (config_value(cfg, "observer.delta3") or 0.01)
+        band = config_or_default(cfg, "metrics.band_rel") * config_or_default(cfg, "observer.delta3")
         t_eval = config_value(cfg, "metrics.t_eval")
         t_end = config_value(cfg, "metrics.t_end") or config_value(cfg, "solver.t_final") or float(df["t"].max())
         window = (t_eval, t_end) if t_eval is not None else None

@@ -12,7 +12,7 @@ import numpy as np
 from smojax.study import convergence
 from smojax.config import ConfigError
 from smojax.config.experiment import Experiment
-from smojax.dynamics.sampled import DISCRETISATIONS
+from smojax.dynamics.sampled import implicit_discretisation
 from smojax.dynamics.schemes import implicit_alternative, sliding_gains, stability_ratio
 from smojax.dynamics.signals import FAULTS
 from smojax.config.study import Study, get_path, parse_study
@@ -193,9 +193,7 @@ def _implicit_advice(cfg) -> str:
     stability limit); "" where none is registered."""
     obs = cfg["observer"]
     if obs["implementation"] == "sampled":
-        key = "observer.discretisation"
-        alt = next((d.name for d in DISCRETISATIONS.values() if d.stability_limit is None and d.name != obs[
-            "discretisation"]), None)
+        key, alt = "observer.discretisation", implicit_discretisation(obs["discretisation"])
     else:
         key, alt = "solver.scheme", implicit_alternative(cfg["solver"]["scheme"], obs["injection"])
     return "" if alt is None else f" or {key} = \"{alt}\""
