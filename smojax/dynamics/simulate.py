@@ -66,7 +66,6 @@ class Model:
     grid: StepGrid = GRIDS["uniform"]
     discretisation: Discretisation | None = None  # None: the continuous observer
     sampled_const: Any = ()  # what the discretisation computes once per run (`Discretisation.prepare`)
-    one: Any = 1.0  # a traced 1 (dt/dt): `smallmat.materialize` divides by it
 
     @property
     def noise(self):
