@@ -23,7 +23,7 @@ def _neighbours(x, n=8):
     return np.stack(out)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _errors(dtype, name):
     """|fastmath − exact| at 4 129 arguments with |x| < MODERATE, in ulp of the exact result and in ulp
     of 1, and the exact result: the sine or cosine of each float argument to 200 bits (mpmath)."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import errno
 import io
+import itertools
 import json
 import os
 import shlex
@@ -217,7 +218,7 @@ def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, mo
     assert cmd.startswith(f"{shlex.quote(sys.executable)} -m smojax.cli sweep "), cmd
     assert "--chunk-size 1" in cmd and "--dtype float32" in cmd and "--set observer.rho2=11.0" in cmd
     assert json.loads((out / "meta.json").read_text())["chunks_done"] == 1
-    done = subprocess.run(shlex.split(cmd), capture_output=True, text=True, cwd=tmp_path, timeout=240)
+    done = subprocess.run(shlex.split(cmd), capture_output=True, text=True, cwd=tmp_path, timeout=240, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
     meta = json.loads((out / "meta.json").read_text())
     assert meta["complete"] and meta["chunks_done"] == N and meta["chunk_size"] == 1 and meta["dtype"] == "float32"
@@ -411,7 +412,7 @@ def test_meta_is_written_after_each_chunk(study_file, tmp_path):
     assert [m["chunks_done"] for m in seen] == [1, 2, 3, 4]
     assert all(m["complete"] is False for m in seen)
     runs = [m["run_seconds"] for m in seen]  # cumulative: every chunk adds its time
-    assert 0 < runs[0] and all(a < b for a, b in zip(runs, runs[1:]))
+    assert 0 < runs[0] and all(a < b for a, b in itertools.pairwise(runs))
     assert [m["samples_computed"] for m in seen] == [1, 2, 3, 4]
 
 

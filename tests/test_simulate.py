@@ -29,7 +29,7 @@ RHO, DELTA = (10.0, 10.0), (0.01, 0.1)  # ρ₁ ρ₂ δ₃ δ₄ of experiments
 
 def _ex61_injections(y):
     """w₁, w₂ of (6.7) and e₁ = v₁ − C̄₁₁ẑ₁, e₂ = v₂ − ẑ₃ for y = (x, ẑ) (F₁ = 1, F₂ = −7)."""
-    x1, x2, x3, z1, z2, z3 = y
+    _, x2, x3, _, z2, z3 = y
     e1, e2 = (x2 - x3) - z2, x3 - z3
     s1, s2 = -e1, 7.0 * e2
     return -RHO[0] * s1 / (abs(s1) + DELTA[0]), -RHO[1] * s2 / (abs(s2) + DELTA[1]), e1, e2
@@ -59,7 +59,7 @@ def _ex61_exact():
     """The reference: `solve_ivp` (LSODA, rtol 1e-10) of the hand-worked ODE, in two pieces at the
     fault's onset t₀ = 2 s (1.2 s). Returns the solution on [0, 2] and on [2, 12] (dense) and its RMS
     of w₁ − f_a over [4, 12] s sampled every 1e-3 s (8.22924e-4; 8.22927e-4 at rtol 1e-9)."""
-    tol = dict(method="LSODA", rtol=1e-10, atol=1e-12, dense_output=True)
+    tol = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-12, "dense_output": True}
     before = solve_ivp(_ex61_rhs, (0.0, 2.0), [-1.0, 0.0, 3.0, 0.0, 0.0, 0.0], args=(False,), **tol)
     after = solve_ivp(_ex61_rhs, (2.0, 12.0), before.y[:, -1], args=(True,), **tol)
     t = np.linspace(4.0, 12.0, 8001)
@@ -190,8 +190,8 @@ def test_discontinuous_injection_runs_and_reconstructs():
     w = df[df.t >= 4.0]
     assert np.abs(w["sigma1"]).max() < 1e-5 and np.abs(w["sigma2"]).max() < 1e-5  # measured 1.9e-6
     by_hand = (5 * (w.x1 - w.x1_hat) + 0.2 * (np.abs(w.x1 + w.x2) - np.abs(w.x1_hat + w.x2))) / 15
-    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
-    assert abs(rms(by_hand) - rms(w.fault_hat - w.fault)) < 0.3 * rms(w.fault_hat - w.fault)  # measured 19 %
+    got, want = (float(np.sqrt(np.mean(np.square(e)))) for e in (w.fault_hat - w.fault, by_hand))
+    assert abs(want - got) < 0.3 * got  # measured 19 %
     # semi-implicit: the implicit selection is the equivalent injection (5.4). Regression pin (this
     # code, semi-implicit, dt = 1e-3; 9.31e-6 at dt = 2.5e-4)
     assert_allclose(m["rms_error"], 1.2069896904838821e-05, rtol=1e-6)
@@ -247,7 +247,7 @@ def test_fault_signals():
 
 def test_noise_is_held_and_reproducible():
     key = jax.random.PRNGKey(3)
-    p = dict(amplitude=jnp.asarray(0.1))
+    p = {"amplitude": jnp.asarray(0.1)}
     a = np.asarray(signals.noise("uniform", p, key, 5, 3))
     # sample j's value is drawn from fold_in(key, j) alone: the same from a batch of indices
     assert_allclose(a, 0.1 * np.asarray(jax.random.uniform(jax.random.fold_in(key, 5), (3,), minval=-1.0, maxval=1.0)),
