@@ -236,7 +236,7 @@ def run_compare(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fa
         results.claim(out, "compare", [MARKER, "config.toml", "meta.json", "samples.parquet", "summary.csv",
                                        *(f"laws/{law}" for law in laws)])
         results.write_json(out / MARKER, {"config": cfg, "compared": key, "laws": list(laws)})
-        results.write_config(out, _quoted(cfg))
+        results.write_config(out, cfg)
     try:
         return _run_laws(cfg, laws, key, out, final, staging, lead, resume, chunk_size, dtype, resume_command,
                          progress, stream)
@@ -280,18 +280,3 @@ def _run_laws(cfg, laws, key, out, final, staging, lead, resume, chunk_size, dty
     if staging is not None:
         results.replace_dir(staging, final)
     return CompareResult(samples=samples, summary=summary, meta=meta, out=final)
-
-
-def _quoted(cfg: dict) -> dict:
-    """Dotted sweep keys quoted for config.toml (a dotted key is one TOML key, not nested tables)."""
-    out = copy.deepcopy(cfg)
-    sw = out["sweep"]
-    for sec in ("grid", "random"):
-        if sec in sw:
-            sw[sec] = {json.dumps(k): v for k, v in sw[sec].items()}
-    sw["compare"] = {json.dumps(k): v for k, v in sw["compare"].items()}
-    for law, table in (sw.get(variant_tables(sw)[0]) or {}).items():
-        for sec in LAW_KEYS:
-            if sec in table:
-                table[sec] = {json.dumps(k): v for k, v in table[sec].items()}
-    return out

@@ -5,7 +5,6 @@ files a new study writes first (`start_folder`), the rows of all chunks (`read_s
 command that resumes an interrupted study (`resume_command`)."""
 from __future__ import annotations
 
-import copy
 import json
 import shlex
 from pathlib import Path
@@ -111,15 +110,6 @@ def _diff_keys(a, b, prefix="") -> list[str]:
     return [] if _canon(a) == _canon(b) else [prefix.rstrip(".")]
 
 
-def _toml_cfg(cfg: dict) -> dict:
-    """Sweep keys quoted for config.toml: a dotted or indexed key is one TOML key, not nested tables."""
-    out = copy.deepcopy(cfg)
-    for sec in ("grid", "random"):
-        if sec in out.get("sweep", {}):
-            out["sweep"][sec] = {json.dumps(k): v for k, v in out["sweep"][sec].items()}
-    return out
-
-
 def start_folder(out: Path, p: Plan) -> None:
     """The files of a new study, written before its first chunk: study.json (what --resume checks
     against) and config.toml (the resolved config)."""
@@ -127,7 +117,7 @@ def start_folder(out: Path, p: Plan) -> None:
     results.claim(out, "sweep", ["study.json", "config.toml", "meta.json"])  # first: the folder is ours
     results.write_json(out / "study.json", {"config": for_folder(p.cfg, out), "n_samples": p.n_samples,
                                             "n_chunks": p.n_chunks, "n_steps": p.n_steps})
-    results.write_config(out, _toml_cfg(p.cfg))
+    results.write_config(out, p.cfg)
 
 
 def _read_study(state: Path) -> dict:
