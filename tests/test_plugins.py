@@ -125,6 +125,8 @@ def test_the_law_declares_its_parameter(folder, capsys):
     assert cfg["plugins_sha256"] == [hashlib.sha256(PLUGIN.read_bytes()).hexdigest()]
     with pytest.raises(ConfigError, match=r"'observer.alpha' = 0.5 must be in \[1, 4\]"):
         load(folder / "study.toml", ["observer.alpha=0.5"])
+    with pytest.raises(ConfigError, match=r"'observer.k1' = \[0.0, 1.0\] must have every entry > 0"):
+        load(folder / "study.toml", ["observer.k1=[0.0, 1.0]"])  # super_twisting's declaration, per injection
     assert main(["run", str(folder / "study.toml"), "--set", "observer.alpah=2"]) == 2
     assert "did you mean 'observer.alpha'" in capsys.readouterr().err
 

@@ -323,6 +323,8 @@ def _coerce(path: str, kind: str, value: Any, check, defer: list | None = None) 
                     raise ConfigError(f"{where} must be a matrix (list of rows), got shape {arr.shape}")
             if not np.all(np.isfinite(arr)):
                 raise ConfigError(f"{where} has non-finite entries")
+            if isinstance(check, Param) and not check(arr):  # a declared parameter's bounds, every entry
+                raise ConfigError(f"{where} = {value} must have every entry {check.rule}")
             return arr.tolist()
         elif kind == "table":
             if not isinstance(value, dict):
@@ -333,8 +335,7 @@ def _coerce(path: str, kind: str, value: Any, check, defer: list | None = None) 
             raise
         raise ConfigError(f"{where} must be a {kind}, got {value!r} ({type(value).__name__})") from None
     if callable(check) and not check(value):
-        what = f"every entry {rule_text(check)}" if kind in ("vector", "matrix") else rule_text(check)
-        raise ConfigError(f"{where} = {value} must be {what}")
+        raise ConfigError(f"{where} = {value} must be {rule_text(check)}")
     return value
 
 
