@@ -132,14 +132,56 @@ def test_rk4_past_its_stability_limit_is_an_artefact():
                                   {"solver.scheme": "rk4", "solver.dt": 1e-4})).warning() is None
 
 
+GRAVITY = 0.15 * 9.8 * 0.3 / 2.0  # mgl/J_l of Example 6.2's robot, 0.2205
+
+
+def _ex62_injections(y):
+    """w₁, w₂ of Example 6.2's observer and e₁ = v₁ − C̄₁₁ẑ₁ = (x₁ − ẑ₁, x₃ − ẑ₃), e₂ = x₄ − ẑ₄
+    (F₁ = [1 1], F₂ = 1, ρ₁ = 8, δ₃ = 0.1, ρ₂ = 25, δ₄ = 0.02)."""
+    ea, eb, e2 = y[0] - y[4], y[2] - y[6], y[3] - y[7]
+    s1, s2 = -(ea + eb), -e2
+    return -8.0 * s1 / (abs(s1) + 0.1), -25.0 * s2 / (abs(s2) + 0.02), ea, eb, e2
+
+
+def _ex62_rhs(t, y, fault_on):
+    """The robot (6.9)–(6.11) (A from k = 2, F_l = 0.5, F_m = 1, J_l = 2, J_m = 1; D, E of (6.11)),
+    u = 8 sin(t/3), d = 2 sin 5t, f_a = sin 3t, and the observer in z = Tx = (q₁, q̇₁ − 2q̇₂, q₂, q̇₂)
+    with the blocks of (6.14) (S = I), L1 and L2 = 199 of experiments/paper/ex62.toml."""
+    x1, x2, x3, x4, z1, z2, z3, z4 = y
+    u, d = 8.0 * math.sin(t / 3.0), 2.0 * math.sin(5.0 * t)
+    fa = math.sin(3.0 * t) if fault_on else 0.0
+    w1, w2, ea, eb, e2 = _ex62_injections(y)
+    return [x2 + 2.929 * fa,
+            -x1 - 0.25 * x2 + x3 - GRAVITY * math.sin(x1) + 3.814 * fa + d,
+            x4 + 4.0 * fa,
+            2.0 * x1 - 2.0 * x3 - x4 + u + fa + 0.5 * d,
+            z2 + 2.0 * z4 + 2.929 * w1 + 10.75 * ea,
+            -5.0 * z1 - 0.25 * z2 + 5.0 * z3 + 1.5 * z4 - GRAVITY * math.sin(z1) - 2.0 * u + 1.814 * w1
+            + 2.313 * ea + 5.0 * eb,
+            z4 + 4.0 * w1 + 10.0 * eb,
+            2.0 * z1 - 2.0 * z3 - z4 + u + w2 + 199.0 * e2]
+
+
 def test_example_62_reconstruction_and_state_convergence():
-    """Must show: Example 6.2 without noise, RMS over t ≥ 4 s below 0.03, state estimates converge."""
+    """Must show: Example 6.2 without noise, RMS over t ≥ 4 s below 0.03, state estimates converge;
+    against `solve_ivp` (LSODA, rtol 1e-10, 0.3 s) of the hand-worked ODE."""
     exp = Experiment(load_config(PAPER + "ex62.toml"))
     m, df, _ = simulate_run(exp)
+    tol = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-12, "dense_output": True}
+    before = solve_ivp(_ex62_rhs, (0.0, 2.0), [-5.0, -8.5, 3.0, 6.0, 0.0, 0.0, 0.0, 0.0], args=(False,), **tol)
+    after = solve_ivp(_ex62_rhs, (2.0, 20.0), before.y[:, -1], args=(True,), **tol)
+    t = np.linspace(4.0, 20.0, 16001)
+    w1 = np.array([_ex62_injections(y)[0] for y in after.sol(t).T])
+    exact = float(np.sqrt(np.mean((w1 - np.sin(3.0 * t)) ** 2)))  # 1.82617e-2
+    assert abs(m["rms_error"] - exact) < 2e-3 * exact  # measured 2.4e-4
+    tr = df.t.to_numpy()
+    on = tr < 2.0
+    assert_allclose(df[["x1", "x2", "x3", "x4"]].to_numpy()[on], before.sol(tr[on])[:4].T,
+                    rtol=0, atol=1e-8)  # measured 2.2e-9
+    late = tr >= 4.0  # f̂ of the held injection: w₁ at the step's middle
+    err = df["fault_hat"].to_numpy()[late] - np.array([_ex62_injections(y)[0] for y in after.sol(tr[late] + 5e-4).T])
+    assert np.abs(err).max() < 1e-4, np.abs(err).max()  # measured 3.2e-5 (RMS 2.3e-5)
     assert_allclose(m["rms_error"], 1.825728121151537e-2, rtol=1e-6)  # regression pin (semi-implicit, dt = 1e-3)
-    # the metric is the RMS of the recorded f̂ − f over t ≥ 4 s (every step; the trace every 10 ms)
-    w = df[(df.t >= 4.0) & (df.t <= 20.0)]
-    assert_allclose(m["rms_error"], np.sqrt(np.mean((w["fault_hat"] - w["fault"]) ** 2)), rtol=0.05)
     assert m["rms_error"] < 0.03
     late = df[df.t >= 10.0]  # the unmeasured link speed q̇₁ converges last
     x_err = np.abs(late[[f"x{i}_hat" for i in range(1, 5)]].to_numpy() - late[[f"x{i}" for i in range(1, 5)]].to_numpy())
