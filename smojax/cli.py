@@ -198,14 +198,15 @@ def cmd_tune(args) -> int:
     out = _out(args, cfg)
     _jax_setup()
     from smojax.report.dispatch import make_report
-    from smojax.study.tune import toml_block, tune
+    from smojax.report.tune import toml_block
+    from smojax.study.tune import tune
 
     _admissible(cfg, args.force)
     res = tune(cfg, out, overwrite=args.overwrite, finish=make_report)
     v = res["runs"][res["best_run"]]["validation"]
     print(f"{cfg['name']}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
           f"rms_error {v['rms_error']:.4g}, chatter_tv {v['chatter_tv']:.4g} 1/s  ({res['tune_seconds']:.1f} s)")
-    print(toml_block(res["tuned"]))
+    print(toml_block(res["tuned"], cfg))
     print(f"results in {out}, report {out / 'report.html'}")
     return 0
 
