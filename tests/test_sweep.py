@@ -322,3 +322,6 @@ def test_nested_tables_and_float32(tmp_path):
     res = run_sweep(load(f), tmp_path / "o", dtype="float32", progress=False, stream=io.StringIO())
     assert res.meta["dtype"] == "float32" and list(res.samples.columns[2:4]) == ["observer.rho1", "system.physical.k"]
     assert np.isfinite(res.samples["rms_error"]).all()
+    for m in FLOAT_METRICS:  # computed in float32: every metric is a float32 number, reach_time may be NaN
+        v = res.samples[m].to_numpy(np.float64)
+        np.testing.assert_array_equal(v.astype(np.float32).astype(np.float64), v, err_msg=m)
