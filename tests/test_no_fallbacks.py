@@ -5,8 +5,9 @@ The source of smojax/**/*.py is parsed (`ast`) and searched for three patterns:
 * a default that is a registered name: `x.get("injection", "smooth")`, `name if name in REG else "rk4"`,
   `config_value(cfg, "solver.scheme") or "semi_implicit"` (an unknown or missing name silently becomes
   another one, instead of a ConfigError that lists the registered names);
-* a number standing in for a config default in the reports: `config_value(cfg, "observer.delta3") or 0.01`
-  (the schema's default, stated a second time; `report.folder.config_or_default` reads it);
+* in the reports and workflows, a number standing in for a config default, `config_value(cfg,
+  "observer.delta3") or 0.01` (the schema's, stated again: `report.folder.config_or_default` reads it),
+  or a registered name as a parameter's default, `def draw_conditions(…, law="smooth")`;
 * text cut out of a warning: `stability_warning(...).split(...)`, `w = ...warning(...); w.split(": ")[1]`
   (`schemes.StabilityWarning` is data: its caller formats the fields it needs);
 * advice that names a fixed registered choice, `"… or solver.scheme = \"semi_implicit\""`, whatever the
@@ -60,11 +61,14 @@ def fallbacks(source: str, filename: str = "<source>") -> list[str]:
     """'file:line: what' for each fallback pattern in `source`."""
     tree = ast.parse(source)
     found = []
-    report = "/report/" in filename.replace("\\", "/")
+    report = any(part in filename.replace("\\", "/") for part in ("/report/", "/study/"))
     warned = {t.id for n in ast.walk(tree) if isinstance(n, ast.Assign) and _warning_call(n.value)
               for t in n.targets if isinstance(t, ast.Name)}
     for node in ast.walk(tree):
         line = getattr(node, "lineno", 0)
+        if report and isinstance(node, (ast.FunctionDef, ast.Lambda)):  # what a study chose, read from its config
+            found += [f"{filename}:{line}: a registered name as a parameter default: {d.value!r}"
+                      for d in node.args.defaults + [x for x in node.args.kw_defaults if x is not None] if _registered(d)]
         if isinstance(node, ast.Constant) and isinstance(node.value, str):
             found += [f"{filename}:{line}: fixed advice: {m.group(0)}" for m in ADVICE.finditer(node.value)
                       if m.group(1) in NAMES]
@@ -108,6 +112,7 @@ msg = f"dt = {dt}; use a smaller dt or solver.scheme = \\"semi_implicit\\"."
     assert {int(h.split(":")[1]) for h in hits} == {2, 3, 4, 6, 7, 8}, hits
     band = "band = (config_value(cfg, 'metrics.band_rel') or 1.0) * (config_value(cfg, 'observer.delta3') or 0.01)"
     assert len(fallbacks(band, "smojax/report/run.py")) == 2
+    assert len(fallbacks("def draw(ax, *, limit=None, law='smooth'):\n    pass", "smojax/report/x.py")) == 1
     fine = '''
 law = INJECTIONS[config_value(cfg, "observer.injection")]
 names = ", ".join(sorted(params)) or "none"

@@ -192,7 +192,7 @@ SCHEMES.register(Scheme("euler", EULER, order=1))
 
 def sliding_gains(design, dec, E=None):
     """(m₁, m₂), mᵢ = FᵢC̄ᵢᵢEᵢ: how strongly the injection wᵢ moves σᵢ. E = None: Eᵢ = Ēᵢ, the
-    direction wᵢ enters ż in (4.2)–(4.3), so m₁ = F₁C̄₁₁Ē₁ (= Ē₁ᵀP₁Ē₁ > 0 under (4.8)); else E, (2, n),
+    direction wᵢ enters ż in (4.2)–(4.3), so m₁ = F₁C̄₁₁Ē₁ (= ĒᵀPĒ > 0 under (4.8)); else E, (2, n),
     is what w₁ and w₂ move ẑ by (the held injections' J = ∂ẑ⁺/∂w over a step ≈ dt·Ē), each read on its
     own block. NumPy or JAX arrays; elementwise products and a sum, so the scanned step fuses it."""
     n1 = dec.n1
@@ -200,7 +200,7 @@ def sliding_gains(design, dec, E=None):
     return ((design.F1[0][:, None] * dec.C11 * E1).sum(), (design.F2[0][:, None] * dec.C22 * E2).sum())
 
 
-def boundary_layer_ratio(dt, m, rho, delta, law="smooth"):
+def boundary_layer_ratio(dt, m, rho, delta, law):
     """|λ|dt of one boundary-layer mode σ̇ ≈ −(m·slope)σ: dt·|m|·slope(ρ, δ), i.e. dt·ρm/δ for the
     paper's law (5.6). `law`: an injection law or its name (`injection.INJECTIONS`). Arguments may
     be arrays (one per sample, or a mesh of a map); the one formula behind `stability_ratio`, the

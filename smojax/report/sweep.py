@@ -32,8 +32,8 @@ from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.metrics import BY_NAME, NAMES
 from smojax.report.plots import save_png
 from smojax.report.doc import Doc
-from smojax.report.folder import (Folder, config_value, describe_study, describe_system, devices, missing_section,
-                            read_sweep_tables, seconds, study_name, versions)
+from smojax.report.folder import (Folder, config_or_default, config_value, describe_study, describe_system, devices,
+                                  missing_section, read_sweep_tables, seconds, study_name, versions)
 from smojax.dynamics.schemes import SCHEMES, boundary_layer_ratio, implicit_alternative
 from smojax.report.sweep_plots import key_label
 
@@ -352,15 +352,16 @@ def _conditions(meta, cfg):
 
 
 def _law(cfg):
-    """The study's injection law; a name that is not registered is a ConfigError naming those that are."""
-    return INJECTIONS[config_value(cfg, "observer.injection")]
+    """The study's injection law (the schema's default where an old or partial config.toml has none); a
+    name that is not registered is a ConfigError naming those that are."""
+    return INJECTIONS[config_or_default(cfg, "observer.injection")]
 
 
 def _implicit_advice(meta, cfg) -> str:
     """" or solver.scheme = …", a registered scheme that solves the study's law implicitly, where its
     scheme does not (`schemes.implicit_alternative`); "" where it does or none can."""
     law = _law(cfg)
-    scheme = config_value(cfg, "solver.scheme")
+    scheme = config_or_default(cfg, "solver.scheme")
     if SCHEMES[scheme].implicit_for(law):
         return ""
     alt = implicit_alternative(scheme, law)
