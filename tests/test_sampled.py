@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import paper_odes
 from smojax.dynamics import sensors
 from smojax.dynamics import signals
 from smojax.config import ConfigError, load
@@ -37,10 +38,15 @@ def test_sampled_euler_at_ts_dt_is_the_continuous_euler_observer():
         np.testing.assert_allclose(samp[k], cont[k], rtol=1e-12, err_msg=k)
 
 
-def test_sampled_implicit_at_small_ts_is_close_to_the_continuous_observer():
-    cont = metrics({**SHORT, "solver.dt": 1e-4})  # semi-implicit, converged noise-free (rms ≈ 8e-4)
-    samp = metrics(sampled("implicit", 1e-4, 1e-4))
-    assert abs(float(samp["rms_error"]) - float(cont["rms_error"])) < 2e-3
+def test_sampled_implicit_converges_to_the_continuous_observer_as_ts_shrinks():
+    """The implicit discretisation at Ts = dt against the continuous observer's exact solution (the
+    hand-worked ODE by `solve_ivp`, tests/paper_odes.py), fault from 0.2 s, RMS over [0.7, 1] s:
+    first order in Ts (measured −6.4 % at Ts = 1e-4, −3.5 % at 5e-5, −1.8 % at 2.5e-5)."""
+    window = {"solver.t_final": 1.0, "metrics.t_eval": 0.7, "metrics.t_end": 1.0, "fault.t0": 0.2}
+    want = paper_odes.example_61(t0=0.2, t_final=1.0).rms_error(0.7, 1.0, 30001)  # 5.1259e-3
+    errs = [float(metrics({**sampled("implicit", ts, ts), **window})["rms_error"]) / want - 1 for ts in (1e-4, 5e-5)]
+    assert -0.1 < errs[0] < errs[1] < 0 and abs(errs[1]) < 0.05, errs
+    assert 1.5 < errs[0] / errs[1] < 2.5, errs  # halving Ts halves the error
 
 
 def test_at_1ms_the_explicit_discretisation_chatters_and_the_implicit_one_does_not():

@@ -1,15 +1,14 @@
 """The scanned plant + observer: paper figures, scheme agreement, vectorisation, injections, signals."""
 import dataclasses
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from scipy.integrate import solve_ivp
 
+import paper_odes
 from smojax import Experiment, load_config
 from smojax.dynamics import injection
 from smojax.dynamics import signals
@@ -24,49 +23,12 @@ def _metrics(path, **over):
     return {k: float(v) for k, v in m.items()}
 
 
-RHO, DELTA = (10.0, 10.0), (0.01, 0.1)  # ρ₁ ρ₂ δ₃ δ₄ of experiments/paper/ex61_fault1.toml
-
-
-def _ex61_injections(y):
-    """w₁, w₂ of (6.7) and e₁ = v₁ − C̄₁₁ẑ₁, e₂ = v₂ − ẑ₃ for y = (x, ẑ) (F₁ = 1, F₂ = −7)."""
-    _, x2, x3, _, z2, z3 = y
-    e1, e2 = (x2 - x3) - z2, x3 - z3
-    s1, s2 = -e1, 7.0 * e2
-    return -RHO[0] * s1 / (abs(s1) + DELTA[0]), -RHO[1] * s2 / (abs(s2) + DELTA[1]), e1, e2
-
-
-def _ex61_rhs(t, y, fault_on):
-    """Example 6.1 (6.1)–(6.3) and its observer (6.7), worked by hand from the paper's matrices: T of
-    (3.7) with D = [0 1 1]ᵀ gives z = (x₁, x₂ − x₃, x₃) and S = [1 −1; 0 1] gives v = (y₁ − y₂, y₂), so
-    Ā = [0 1 0.1; 5 −2 0; −0.1 0 −1], B̄ = [1 0 1]ᵀ, Ē = [5 15 −14]ᵀ, C̄₁₁ = [0 1], C̄₂₂ = 1, and
-    f̄ = T f(T⁻¹ẑ) = [−0.2(ẑ₂ + ẑ₃), 0.2|ẑ₁ + ẑ₂ + ẑ₃|, 0.5 sin ẑ₃]."""
-    x1, x2, x3, z1, z2, z3 = y
-    u = 0.5 * math.sin(t) - 15.0 * x2
-    fa = math.sin(u) if fault_on else 0.0
-    d = 4.0 * math.sin(5.0 * t) + math.sin(50.0 * t)
-    s3 = 0.5 * math.sin(x3)
-    w1, w2, e1, e2 = _ex61_injections(y)
-    return [x2 - 0.9 * x3 - 0.2 * x2 + u + 5.0 * fa,
-            4.9 * x1 - 2.0 * x2 + x3 + 0.2 * abs(x1 + x2) + s3 + u + fa + d,
-            -0.1 * x1 - x3 + s3 + u - 14.0 * fa + d,
-            z2 + 0.1 * z3 - 0.2 * (z2 + z3) + u + 5.0 * w1 + 6.0 * e1,
-            5.0 * z1 - 2.0 * z2 + 0.2 * abs(z1 + z2 + z3) + 15.0 * w1 + 8.0 * e1,
-            -0.1 * z1 - z3 + 0.5 * math.sin(z3) + u - 14.0 * w2 + e2]
-
-
-@functools.lru_cache(maxsize=1)
+@functools.cache
 def _ex61_exact():
-    """The reference: `solve_ivp` (LSODA, rtol 1e-10) of the hand-worked ODE, in two pieces at the
-    fault's onset t₀ = 2 s (1.2 s). Returns the solution on [0, 2] and on [2, 12] (dense) and its RMS
-    of w₁ − f_a over [4, 12] s sampled every 1e-3 s (8.22924e-4; 8.22927e-4 at rtol 1e-9)."""
-    tol = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-12, "dense_output": True}
-    before = solve_ivp(_ex61_rhs, (0.0, 2.0), [-1.0, 0.0, 3.0, 0.0, 0.0, 0.0], args=(False,), **tol)
-    after = solve_ivp(_ex61_rhs, (2.0, 12.0), before.y[:, -1], args=(True,), **tol)
-    t = np.linspace(4.0, 12.0, 8001)
-    y = after.sol(t)
-    w1 = np.array([_ex61_injections(yi)[0] for yi in y.T])
-    rms = float(np.sqrt(np.mean((w1 - np.sin(0.5 * np.sin(t) - 15.0 * y[1])) ** 2)))
-    return before.sol, after.sol, rms
+    """The reference (tests/paper_odes.py; 1.2 s): its RMS of w₁ − f_a over [4, 12] s every 1e-3 s is
+    8.22924e-4 (8.22927e-4 at rtol 1e-9)."""
+    ref = paper_odes.example_61()
+    return ref, ref.rms_error(4.0, 12.0, 8001)
 
 
 @pytest.fixture(scope="module")
@@ -78,13 +40,12 @@ def test_example_61_fault1_semi_implicit_dt_1e3(ex61_semi_implicit):
     """RMS of f̂ − f over 4 s ≤ t ≤ 12 s with the semi-implicit scheme at dt = 1e-3 against the
     hand-worked ODE solved by `solve_ivp`: 0.8 % below it (measured; 0.05 % at dt = 2.5e-4)."""
     m, df, _ = ex61_semi_implicit
-    _, after, rms = _ex61_exact()
+    ref, rms = _ex61_exact()
     assert abs(m["rms_error"] - rms) < 0.015 * rms
     # f̂ of the held injection reconstructs the fault over its step: it is w₁ at the step's middle
     t = df.t.to_numpy()
     late = t >= 4.0
-    w1 = np.array([_ex61_injections(y)[0] for y in after(t[late] + 5e-4).T])
-    err = df["fault_hat"].to_numpy()[late] - w1
+    err = df["fault_hat"].to_numpy()[late] - ref.fault_hat(t[late] + 5e-4)
     assert np.sqrt(np.mean(err ** 2)) < 1.5e-4 and np.abs(err).max() < 6e-4  # measured 6.1e-5, 2.9e-4
     # regression pins (this code, semi-implicit, dt = 1e-3, 12 s horizon), not references
     assert_allclose(m["rms_error"], 8.164821715872873e-4, rtol=1e-6)
@@ -95,11 +56,11 @@ def test_example_61_fault1_semi_implicit_dt_1e3(ex61_semi_implicit):
 def test_example_61_plant_before_the_fault_is_the_ode_solution(ex61_semi_implicit):
     """The plant's RK4 step at dt = 1e-3 against `solve_ivp` of the hand-worked ODE (measured 3.4e-10)."""
     _, df, _ = ex61_semi_implicit
-    before, _, _ = _ex61_exact()
+    ref, _ = _ex61_exact()
     t = df.t.to_numpy()
     on = t < 2.0
-    assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], before(t[on])[:3].T, rtol=0, atol=1e-8)
-    assert_allclose(df[["z1_hat", "z2_hat", "z3_hat"]].to_numpy()[t == 1.0][0], before(1.0)[3:], rtol=0, atol=5e-3)
+    assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], ref.before(t[on])[:3].T, rtol=0, atol=1e-8)
+    assert_allclose(df[["z1_hat", "z2_hat", "z3_hat"]].to_numpy()[t == 1.0][0], ref.before(1.0)[3:], rtol=0, atol=5e-3)
 
 
 @pytest.mark.xfail(strict=True, reason="fault onset on the step grid: the RK4 stage at the end of the step "
@@ -107,17 +68,18 @@ def test_example_61_plant_before_the_fault_is_the_ode_solution(ex61_semi_implici
                    "(6.8e-4 in x3 at dt = 1e-3, still 4e-5 at t = 3 s) against the ODE whose fault starts at t0")
 def test_example_61_plant_after_the_fault_onset_is_the_ode_solution(ex61_semi_implicit):
     _, df, _ = ex61_semi_implicit
-    _, after, _ = _ex61_exact()
+    ref, _ = _ex61_exact()
     t = df.t.to_numpy()
     on = t >= 2.0
-    assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], after(t[on])[:3].T, rtol=0, atol=1e-6)
+    assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], ref.after(t[on])[:3].T, rtol=0, atol=1e-6)
 
 
 def test_example_61_fault1_rk4_dt_1e4():
     """The same with RK4 at dt = 1e-4, below its stability limit of 1.86e-4: the ODE's RMS to 8e-5
     (measured; the fault is read at the step points, the reference every 1e-3 s)."""
     m = _metrics("ex61_fault1.toml", **{"solver.t_final": 12.0, "solver.scheme": "rk4", "solver.dt": 1e-4})
-    assert abs(m["rms_error"] - _ex61_exact()[2]) < 5e-4 * _ex61_exact()[2]
+    rms = _ex61_exact()[1]
+    assert abs(m["rms_error"] - rms) < 5e-4 * rms
     assert_allclose(m["rms_error"], 8.229934865705066e-4, rtol=1e-6)  # regression pin (this code, rk4, dt = 1e-4)
 
 
@@ -132,54 +94,20 @@ def test_rk4_past_its_stability_limit_is_an_artefact():
                                   {"solver.scheme": "rk4", "solver.dt": 1e-4})).warning() is None
 
 
-GRAVITY = 0.15 * 9.8 * 0.3 / 2.0  # mgl/J_l of Example 6.2's robot, 0.2205
-
-
-def _ex62_injections(y):
-    """w₁, w₂ of Example 6.2's observer and e₁ = v₁ − C̄₁₁ẑ₁ = (x₁ − ẑ₁, x₃ − ẑ₃), e₂ = x₄ − ẑ₄
-    (F₁ = [1 1], F₂ = 1, ρ₁ = 8, δ₃ = 0.1, ρ₂ = 25, δ₄ = 0.02)."""
-    ea, eb, e2 = y[0] - y[4], y[2] - y[6], y[3] - y[7]
-    s1, s2 = -(ea + eb), -e2
-    return -8.0 * s1 / (abs(s1) + 0.1), -25.0 * s2 / (abs(s2) + 0.02), ea, eb, e2
-
-
-def _ex62_rhs(t, y, fault_on):
-    """The robot (6.9)–(6.11) (A from k = 2, F_l = 0.5, F_m = 1, J_l = 2, J_m = 1; D, E of (6.11)),
-    u = 8 sin(t/3), d = 2 sin 5t, f_a = sin 3t, and the observer in z = Tx = (q₁, q̇₁ − 2q̇₂, q₂, q̇₂)
-    with the blocks of (6.14) (S = I), L1 and L2 = 199 of experiments/paper/ex62.toml."""
-    x1, x2, x3, x4, z1, z2, z3, z4 = y
-    u, d = 8.0 * math.sin(t / 3.0), 2.0 * math.sin(5.0 * t)
-    fa = math.sin(3.0 * t) if fault_on else 0.0
-    w1, w2, ea, eb, e2 = _ex62_injections(y)
-    return [x2 + 2.929 * fa,
-            -x1 - 0.25 * x2 + x3 - GRAVITY * math.sin(x1) + 3.814 * fa + d,
-            x4 + 4.0 * fa,
-            2.0 * x1 - 2.0 * x3 - x4 + u + fa + 0.5 * d,
-            z2 + 2.0 * z4 + 2.929 * w1 + 10.75 * ea,
-            -5.0 * z1 - 0.25 * z2 + 5.0 * z3 + 1.5 * z4 - GRAVITY * math.sin(z1) - 2.0 * u + 1.814 * w1
-            + 2.313 * ea + 5.0 * eb,
-            z4 + 4.0 * w1 + 10.0 * eb,
-            2.0 * z1 - 2.0 * z3 - z4 + u + w2 + 199.0 * e2]
-
-
 def test_example_62_reconstruction_and_state_convergence():
     """Must show: Example 6.2 without noise, RMS over t ≥ 4 s below 0.03, state estimates converge;
-    against `solve_ivp` (LSODA, rtol 1e-10, 0.3 s) of the hand-worked ODE."""
+    against the hand-worked ODE solved by `solve_ivp` (tests/paper_odes.py, 0.3 s)."""
     exp = Experiment(load_config(PAPER + "ex62.toml"))
     m, df, _ = simulate_run(exp)
-    tol = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-12, "dense_output": True}
-    before = solve_ivp(_ex62_rhs, (0.0, 2.0), [-5.0, -8.5, 3.0, 6.0, 0.0, 0.0, 0.0, 0.0], args=(False,), **tol)
-    after = solve_ivp(_ex62_rhs, (2.0, 20.0), before.y[:, -1], args=(True,), **tol)
-    t = np.linspace(4.0, 20.0, 16001)
-    w1 = np.array([_ex62_injections(y)[0] for y in after.sol(t).T])
-    exact = float(np.sqrt(np.mean((w1 - np.sin(3.0 * t)) ** 2)))  # 1.82617e-2
-    assert abs(m["rms_error"] - exact) < 2e-3 * exact  # measured 2.4e-4
+    ref = paper_odes.example_62()
+    rms = ref.rms_error(4.0, 20.0, 16001)  # 1.82617e-2
+    assert abs(m["rms_error"] - rms) < 2e-3 * rms  # measured 2.4e-4
     tr = df.t.to_numpy()
     on = tr < 2.0
-    assert_allclose(df[["x1", "x2", "x3", "x4"]].to_numpy()[on], before.sol(tr[on])[:4].T,
+    assert_allclose(df[["x1", "x2", "x3", "x4"]].to_numpy()[on], ref.before(tr[on])[:4].T,
                     rtol=0, atol=1e-8)  # measured 2.2e-9
     late = tr >= 4.0  # f̂ of the held injection: w₁ at the step's middle
-    err = df["fault_hat"].to_numpy()[late] - np.array([_ex62_injections(y)[0] for y in after.sol(tr[late] + 5e-4).T])
+    err = df["fault_hat"].to_numpy()[late] - ref.fault_hat(tr[late] + 5e-4)
     assert np.abs(err).max() < 1e-4, np.abs(err).max()  # measured 3.2e-5 (RMS 2.3e-5)
     assert_allclose(m["rms_error"], 1.825728121151537e-2, rtol=1e-6)  # regression pin (semi-implicit, dt = 1e-3)
     assert m["rms_error"] < 0.03
