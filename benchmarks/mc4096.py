@@ -12,8 +12,8 @@ it, so there is no converged value to reach.
     python benchmarks/mc4096.py --quick    # 256 samples, 4 s horizon, 4 samples for diffrax: a smoke test
 
 Implementations, each measurement in a fresh subprocess (its peak RSS from getrusage is its own):
-* smojax `run_sweep` (jit(soa.vmap) chunks over every device), rk4, semi_implicit and imex3, float64 and
-  float32;
+* smojax `run_sweep` (chunks over every device) with `solver.batching = "soa"`, its fast option, rk4,
+  semi_implicit and imex3, float64 and float32; rk4 float64 also with the default, "vmap";
 * NumPy written by a performance-aware engineer (benchmarks/ex61_soa.py: structure of arrays,
   expanded 3×3 products, sin/cos(ωt) shared by all samples with per-sample phases through the
   angle-addition identity, RK4; no JAX), on one process and split over one process per core;
@@ -114,7 +114,7 @@ def rel_err(rms, ref) -> float:
 def study_overrides(s: dict) -> dict:
     o = {"solver.scheme": s["scheme"], "solver.dt": s["dt"], "solver.t_final": s["t_final"],
          "metrics.t_eval": s["t_eval"], "metrics.t_end": s["t_end"], "noise.kind": "none", "noise.amplitude": 0.0,
-         "sweep.n_per_point": s["n"], "sweep.random": RANDOM}
+         "sweep.n_per_point": s["n"], "sweep.random": RANDOM, "solver.batching": s.get("batching", "soa")}
     if s.get("t0") is not None:
         o["fault.t0"] = s["t0"]
     return o
@@ -374,6 +374,8 @@ def _main(S: dict, quick: bool, procs, diffrax_procs, tmp: Path) -> dict:
           f"{R}×, the configurations interleaved, the fastest run kept", file=sys.stderr)
     configs = {f"smojax_{scheme}_{dtype}": (smo, f"smojax {scheme} {dtype}", dict(scheme=scheme, dtype=dtype))
                for scheme in SMOJAX_SCHEMES for dtype in ("float64", "float32")}
+    configs["smojax_rk4_float64_vmap"] = (smo, "smojax rk4 float64, solver.batching = vmap",
+                                          dict(scheme="rk4", dtype="float64", batching="vmap"))
     configs["numpy_1proc"] = (npy, "numpy rk4, 1 process", {})
     if nprocs > 1:
         configs[f"numpy_{nprocs}proc"] = (npy, f"numpy rk4, {nprocs} processes", dict(procs=nprocs))

@@ -72,8 +72,8 @@ def test_linear_plant_and_observer_match_expm(linear):
                          + [(s, "soa") for s in ("imex3", "rk4", "semi_implicit")])
 def test_empirical_order_of_each_scheme_on_the_linear_system(linear, scheme, batching):
     """The error against expm falls as dtᵖ with p the tableau's order (ρ = 0: nothing is held)."""
-    errs = [_linear_error(linear, scheme, dt, batching) for dt in (0.02, 0.01, 0.005)]
-    order = np.log2(errs[1] / errs[2])
+    errs = [_linear_error(linear, scheme, dt, batching) for dt in (0.01, 0.005)]
+    order = np.log2(errs[0] / errs[1])
     assert abs(order - SCHEMES[scheme].order) < 0.15, (scheme, errs)
 
 

@@ -24,11 +24,15 @@ from jax.ad_checkpoint import checkpoint_name
 
 from smojax.numerics import fastmath
 
-# What of JAX's internal program format (jaxprs) `evaluate` and `once` rely on, beyond the primitive
-# names below: checked against the installed JAX by tests/test_jax_internals.py.
-JAX_INTERNALS = ("jax.extend.core.Literal", "jax.extend.core.ClosedJaxpr", "jax.make_jaxpr",
-                 "jax.ad_checkpoint.checkpoint_name", "eqn.primitive", "eqn.params", "eqn.invars", "eqn.outvars",
-                 "eqn.ctx.manager", "primitive.get_bind_params", "primitive.bind", "primitive.multiple_results")
+# What of JAX's program format (jaxprs, partly internal) the interpreters here (`evaluate`, `once`)
+# and in `soa` rely on, besides each one's PRIMITIVES and PARAMS: tests/test_jax_internals.py checks
+# every name against the installed JAX, so that an upgrade that moves one fails there, in one place.
+JAX_NAMES = ("jax.make_jaxpr", "jax.extend.core.Literal", "jax.extend.core.ClosedJaxpr",
+             "jax.extend.core.Primitive", "jax.ad_checkpoint.checkpoint_name")
+ATTRIBUTES = {"eqn": ("primitive", "params", "invars", "outvars", "ctx.manager"),  # a JaxprEqn's
+              "primitive": ("name", "bind", "get_bind_params", "multiple_results"),
+              "jaxpr": ("constvars", "invars", "outvars", "eqns"), "closed_jaxpr": ("jaxpr", "consts"),
+              "var": ("aval",), "literal": ("val",)}
 
 MAX_EXPANDED = 16  # contractions over more columns stay dots
 
@@ -95,8 +99,11 @@ def evaluate(jaxpr, consts, args, apply):
 
 
 POLYNOMIAL = {"sin": fastmath.sin, "cos": fastmath.cos}  # XLA:CPU's cost 10×: by polynomial
-INLINED = {"jit": "jaxpr", "closed_call": "call_jaxpr"}  # nested programs evaluated in place
+INLINED = {"jit": "jaxpr"}  # nested programs evaluated in place (`jit`s inlined)
 PRIMITIVES = (*TRANSCENDENTAL, *INLINED, "name", "scan")  # every primitive name `once` looks up
+PARAMS = {"sin": ("accuracy",), "cos": ("accuracy",), "name": ("name",),  # and the parameters it reads
+          "scan": ("jaxpr", "num_consts", "num_carry", "length", "reverse", "unroll"),
+          **{name: (param,) for name, param in INLINED.items()}}
 
 
 def once(fn, one):

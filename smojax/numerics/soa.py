@@ -51,8 +51,8 @@ ELEMENTWISE = frozenset({
     "reduce_precision", "shift_left", "shift_right_logical", "shift_right_arithmetic", "stop_gradient"})
 REDUCTIONS = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min, "reduce_prod": lax.mul,
               "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or}
-INLINED = {"jit": "jaxpr", "closed_call": "call_jaxpr", "custom_jvp_call": "call_jaxpr",
-           "custom_vjp_call": "call_jaxpr", "remat2": "jaxpr"}  # nested programs evaluated in place
+INLINED = {"jit": "jaxpr", "custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr",
+           "remat2": "jaxpr"}  # nested programs evaluated in place (`jit`, custom rules, `checkpoint`)
 
 
 class Soa:
@@ -335,15 +335,17 @@ def _scan(eqn, ins, B):
 RULES = {**{n: _elementwise for n in ELEMENTWISE}, **{n: _reduction for n in REDUCTIONS}, **SHAPE_RULES,
          "dot_general": _dot_general, "scan": _scan,
          "name": lambda eqn, ins, B: [ins[0]]}  # a label (`smallmat.reused`): the value itself
-# Every primitive name this module looks up, and the parameters its rules read: checked against the
-# installed JAX by tests/test_jax_internals.py, so that a JAX that renames one fails there.
+# Every primitive name this module looks up, the parameters its rules read, and what else of JAX's it
+# relies on (with `smallmat.JAX_NAMES` and `smallmat.ATTRIBUTES`): tests/test_jax_internals.py checks
+# them against the installed JAX.
 PRIMITIVES = tuple(RULES) + tuple(INLINED)
 PARAMS = {"dot_general": ("dimension_numbers",), "scan": ("jaxpr", "num_consts", "num_carry", "length", "reverse",
                                                           "unroll"),
           "broadcast_in_dim": ("shape", "broadcast_dimensions"), "reshape": ("new_sizes",),
           "squeeze": ("dimensions",), "transpose": ("permutation",), "concatenate": ("dimension",),
-          "slice": ("start_indices", "limit_indices", "strides"), "rev": ("dimensions",), "reduce_sum": ("axes",),
-          **{name: (param,) for name, param in INLINED.items()}}
+          "stack": ("axis",), "slice": ("start_indices", "limit_indices", "strides"), "rev": ("dimensions",),
+          **{name: ("axes",) for name in REDUCTIONS}, **{name: (param,) for name, param in INLINED.items()}}
+JAX_NAMES = ("jax.core.Tracer", "jax.dtypes.extended", "jax.dtypes.float0", "jax.dtypes.issubdtype")
 
 
 def _eval(jaxpr, consts, args, B):
