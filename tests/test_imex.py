@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import pytest
 
+import paper_odes
 from smojax import INJECTIONS, SCHEMES, ConfigError, Experiment, load_config
 from smojax.cli import main
 from smojax.dynamics.schemes import ARS443
@@ -34,11 +35,11 @@ def _rms(scheme, dt, law="smooth"):
 
 
 def test_imex3_reconstructs_at_a_tenfold_step_where_the_held_injection_does_not():
-    """Measured over [4, 8] s: imex3 is 4.95 % off its dt = 1e-3 value at dt = 1e-2 and 0.85 % at
-    5e-3 (ratio 5.9, order 2.5); semi_implicit is 43 % and 18 % off its dt = 1e-4 value (ratio 2.4),
-    whose injection held over the step makes the sliding motion first order. Both references agree
-    within 0.1 %."""
-    ref = _rms("imex3", 1e-3)
+    """Over [4, 8] s against the continuous observer's exact solution (the hand-worked ODE by
+    `solve_ivp`, tests/paper_odes.py, sampled every 1e-3 s): imex3 is 4.9 % off at dt = 1e-2 and
+    0.75 % at 5e-3 (ratio 6.5, order 2.7; 0.1 % at 1e-3); semi_implicit is 18 % off at 5e-3, its
+    injection held over the step making the sliding motion first order."""
+    ref = paper_odes.example_61(t_final=8.0).rms_error(4.0, 8.0, 4001)  # 8.1215e-4
     errs = [abs(_rms("imex3", dt) / ref - 1) for dt in (1e-2, 5e-3)]
     assert errs[0] < 0.07 and errs[1] < 0.012 and errs[0] / errs[1] > 4, errs
     semi = abs(_rms("semi_implicit", 5e-3) / ref - 1)
