@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+import paper_odes
 from smojax import FAULTS, INJECTIONS, SCHEMES, ButcherTableau, Experiment, InjectionLaw, Scheme, load_config
 from smojax.cli import main
 from smojax.dynamics.schemes import stability_warning
@@ -83,8 +84,10 @@ def test_a_law_registered_in_a_test_file_runs_in_both_schemes(registered):
 def test_a_registered_scheme_is_accepted_and_its_limit_computed(registered):
     assert SCHEMES["test_midpoint"].explicit_limit == pytest.approx(2.0)  # R(z) = 1 + z + z²/2
     m = _metrics({"solver.scheme": "test_midpoint", "solver.dt": 5e-5})
-    rk4 = _metrics({"solver.scheme": "rk4", "solver.dt": 5e-5})
-    assert_allclose(m["rms_error"], rk4["rms_error"], rtol=1e-3)
+    # the continuous observer's exact solution (the hand-worked ODE by solve_ivp), sampled at the
+    # same 5e-5 s over [0.5, 1] s: 5.99616e-3, the midpoint rule 7e-6 off it (measured)
+    want = paper_odes.example_61(t0=0.2, t_final=1.0).rms_error(0.5, 1.0, 10001)
+    assert_allclose(m["rms_error"], want, rtol=1e-4)
 
 
 def test_a_law_state_is_carried_in_the_scan(registered):
