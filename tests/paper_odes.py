@@ -21,16 +21,22 @@ TOL = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-12, "dense_output": True}
 
 RHO_61, DELTA_61 = (10.0, 10.0), (0.01, 0.1)  # ρ₁ ρ₂, δ₃ δ₄ of experiments/paper/ex61_fault1.toml
 
+# the boundary-layer laws w = φ(σ; ρ, δ), applied to both injections
+LAWS = {"smooth": lambda s, rho, d: -rho * s / (abs(s) + d),  # (5.6)
+        "saturation": lambda s, rho, d: -rho * min(max(s / d, -1.0), 1.0),
+        "tanh": lambda s, rho, d: -rho * math.tanh(s / d)}
 
-def injections_61(y):
+
+def injections_61(y, law="smooth", delta3=DELTA_61[0]):
     """w₁, w₂ of (6.7) and e₁ = v₁ − C̄₁₁ẑ₁, e₂ = v₂ − ẑ₃ (F₁ = 1, F₂ = −7)."""
     _, x2, x3, _, z2, z3 = y
     e1, e2 = (x2 - x3) - z2, x3 - z3
     s1, s2 = -e1, 7.0 * e2
-    return -RHO_61[0] * s1 / (abs(s1) + DELTA_61[0]), -RHO_61[1] * s2 / (abs(s2) + DELTA_61[1]), e1, e2
+    phi = LAWS[law]
+    return phi(s1, RHO_61[0], delta3), phi(s2, RHO_61[1], DELTA_61[1]), e1, e2
 
 
-def rhs_61(t, y, fault_on):
+def rhs_61(t, y, fault_on, law="smooth", delta3=DELTA_61[0]):
     """Example 6.1 (6.1)–(6.3), f_a = sin u, and its observer (6.7): T of (3.7) with D = [0 1 1]ᵀ gives
     z = (x₁, x₂ − x₃, x₃) and S = [1 −1; 0 1] gives v = (y₁ − y₂, y₂), so Ā = [0 1 0.1; 5 −2 0;
     −0.1 0 −1], B̄ = [1 0 1]ᵀ, Ē = [5 15 −14]ᵀ, C̄₁₁ = [0 1], C̄₂₂ = 1 and f̄ = T f(T⁻¹ẑ) =
@@ -40,7 +46,7 @@ def rhs_61(t, y, fault_on):
     fa = math.sin(u) if fault_on else 0.0
     d = 4.0 * math.sin(5.0 * t) + math.sin(50.0 * t)
     s3 = 0.5 * math.sin(x3)
-    w1, w2, e1, e2 = injections_61(y)
+    w1, w2, e1, e2 = injections_61(y, law, delta3)
     return [x2 - 0.9 * x3 - 0.2 * x2 + u + 5.0 * fa,
             4.9 * x1 - 2.0 * x2 + x3 + 0.2 * abs(x1 + x2) + s3 + u + fa + d,
             -0.1 * x1 - x3 + s3 + u - 14.0 * fa + d,
@@ -109,15 +115,15 @@ class Exact:
         return float(np.sqrt(np.mean((self.fault_hat(t) - self.fault(t, self.after(t))) ** 2)))
 
 
-def solve(rhs, injections, fault, y0, t0, t_final) -> Exact:
-    before = solve_ivp(rhs, (0.0, t0), y0, args=(False,), **TOL)
-    after = solve_ivp(rhs, (t0, t_final), before.y[:, -1], args=(True,), **TOL)
-    return Exact(before.sol, after.sol, injections, fault)
+def solve(rhs, injections, fault, y0, t0, t_final, extra=()) -> Exact:
+    before = solve_ivp(rhs, (0.0, t0), y0, args=(False, *extra), **TOL)
+    after = solve_ivp(rhs, (t0, t_final), before.y[:, -1], args=(True, *extra), **TOL)
+    return Exact(before.sol, after.sol, lambda y: injections(y, *extra), fault)
 
 
-def example_61(t0=2.0, t_final=12.0) -> Exact:
-    """x(0) = [−1 0 3], ẑ(0) = 0."""
-    return solve(rhs_61, injections_61, fault_61, [-1.0, 0.0, 3.0, 0.0, 0.0, 0.0], t0, t_final)
+def example_61(t0=2.0, t_final=12.0, law="smooth", delta3=DELTA_61[0]) -> Exact:
+    """x(0) = [−1 0 3], ẑ(0) = 0; `law` one of LAWS with δ₃ = delta3."""
+    return solve(rhs_61, injections_61, fault_61, [-1.0, 0.0, 3.0, 0.0, 0.0, 0.0], t0, t_final, (law, delta3))
 
 
 def example_62(t0=2.0, t_final=20.0) -> Exact:

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 from numpy.testing import assert_allclose
 
+import paper_odes
 from smojax import INJECTIONS, ConfigError, Experiment, load_config
 from smojax.study.checks import check_design
 from smojax.study.compare import COMPARE_KEY, run_compare
@@ -92,12 +93,11 @@ def test_discontinuous_law_read_by_an_explicit_scheme_is_an_artefact():
 @pytest.mark.parametrize("delta3", [0.01, 0.1])
 def test_saturation_and_tanh_are_converged_in_dt(law, delta3):
     """Noise-free Example 6.1, first fault, ρ₁ = 10: rms_error over [4, 12] s of the semi-implicit
-    scheme at dt = 1e-3 within 10 % of RK4 at dt = 5e-5, a second method (measured: 0.84 % at
-    δ₃ = 0.01, 0.14 % at δ₃ = 0.1)."""
-    base = {"solver.t_final": 12.0, "observer.injection": law, "observer.delta3": delta3}
-    semi = _metrics(base)["rms_error"]
-    ref = _metrics({**base, "solver.scheme": "rk4", "solver.dt": 5e-5})["rms_error"]
-    assert abs(semi - ref) < 0.1 * ref
+    scheme at dt = 1e-3 within 2 % of the continuous observer's exact solution (the hand-worked ODE
+    with the law, by `solve_ivp`, tests/paper_odes.py; measured: 0.86 % at δ₃ = 0.01, 0.14 % at
+    δ₃ = 0.1, as against RK4 at dt = 5e-5)."""
+    semi = _metrics({"solver.t_final": 12.0, "observer.injection": law, "observer.delta3": delta3})["rms_error"]
+    ref = paper_odes.example_61(law=law, delta3=delta3).rms_error(4.0, 12.0, 8001)
     assert abs(semi - ref) < 0.02 * ref
 
 
