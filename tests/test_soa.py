@@ -84,3 +84,21 @@ def test_a_study_chunk_is_the_same_with_either_batching():
         assert_allclose(m_soa[k], m_jax[k], rtol=1e-9, atol=1e-15, err_msg=k)
     for k in d_jax:
         np.testing.assert_array_equal(d_soa[k], d_jax[k])
+
+
+def test_a_study_runs_the_batching_its_config_names():
+    """`solver.batching` reaches the study's compiled runner (default "vmap"); an unknown name is a
+    ConfigError that lists the registered ones."""
+    from smojax.config import ConfigError
+    from smojax.study.chunks import Engine
+    from smojax.study.plan import plan
+
+    def engine(over):
+        cfg = dict(load_config("experiments/paper/ex61_fault1.toml", over),
+                   sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}, "n_per_point": 4})
+        return Engine(plan(cfg))
+
+    assert engine({}).runner.batching is soa.BATCHINGS["vmap"]
+    assert engine({"solver.batching": "soa"}).runner.batching is soa.BATCHINGS["soa"]
+    with pytest.raises(ConfigError, match="solver.batching = 'fast' is not one of 'vmap', 'soa'"):
+        load_config("experiments/paper/ex61_fault1.toml", {"solver.batching": "fast"})

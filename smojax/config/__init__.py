@@ -163,8 +163,8 @@ _STATIC: dict[str, dict[str, tuple]] = {
         # "uniform": every step dt; "graded": graded_steps per sensor sample, the first dt (smojax/dynamics/timegrid.py)
         "grid": ("str", "uniform", GRIDS),
         "graded_steps": ("int", 16, _pos),
-        # how a study batches its samples: "vmap" (the reference) or "soa" (faster, the same numbers to
-        # round-off; smojax/numerics/soa.py BATCHINGS)
+        # how a study batches its samples: "vmap", the physics as written (the reference), or "soa",
+        # the same numbers to round-off at about 10x the throughput on CPU (smojax/numerics/soa.py Batching)
         "batching": ("str", "vmap", BATCHINGS),
     },
     "metrics": {},  # MetricSpec's fields: `_metric_keys`

@@ -5,9 +5,10 @@ interleaved (XLA's row-major layout), so each component read inside the scanned 
 XLA:CPU's fusions of such arrays recompute their operands once per component. A performance-aware
 author of a Monte Carlo loop keeps one contiguous (samples,) array per state component instead
 (structure of arrays): measured on Example 6.1's plant (benchmarks/layout.py) that is 1.6× the
-throughput, and on its whole scanned step (benchmarks/step_profile.py --batching soa jax, best of
-11) 1.23× for RK4 in float64 and 1.53× in float32 (1.03–1.52× for the semi-implicit and imex3 steps). `vmap` here gives any per-sample function that layout: the function is traced to a
-jaxpr for one sample and evaluated op by op, each value in one of three forms:
+throughput, and on its whole scanned step, the layout alone (both batchings of the step rewritten by
+`smallmat.once`; best of 11) 1.23× for RK4 in float64 and 1.53× in float32 (1.03–1.52× for the
+semi-implicit and imex3 steps). `vmap` here gives any per-sample function that layout: the function
+is traced to a jaxpr for one sample and evaluated op by op, each value in one of three forms:
 
 * plain:   an ordinary array without a sample axis (the value is the same for every sample);
 * `Soa`:   a small batched value (at most MAX_ELEMENTS elements, numeric): a NumPy object array of
@@ -402,7 +403,20 @@ class Batching:
     """How a study batches one sample's function (`solver.batching`). `vmap(fn, in_axes, one)` is
     `jax.vmap(fn, in_axes)` (in_axes 0 or None per argument), the outputs with the sample axis first;
     `one` is a traced 1 that the compiler cannot fold (an input of the compiled program), for a
-    batching that needs one (`smallmat.materialize`)."""
+    batching that needs one (`smallmat.materialize`).
+
+    * "vmap" (the default): `jax.vmap` of the physics as written, XLA's own sin and cos: the reference.
+    * "soa": the step rewritten by `smallmat.once` (sines and cosines by `fastmath`'s polynomials,
+      each `reused` value and transcendental result computed once) and batched by this module's
+      `vmap` (structure of arrays). The same numbers to round-off (Example 6.1, 64 samples × 10⁴ RK4
+      steps: rms_error within 2e-12 relative of "vmap", max_error 1e-10, chatter_tv 5e-10, as far
+      as either is from an independent NumPy RK4), and on XLA:CPU about ten times the throughput:
+      mc4096's workload (benchmarks/mc4096.py: Example 6.1, per-sample disturbance amplitudes and
+      phases, dt = 1e-4, float64), at 1024 samples × 1200 steps on 2 shared cores, best of 3: rk4
+      3.2e6 sample-steps/s against 3.4e5 (9.4×), imex3 2.4e6 against 1.7e5 (14.7×); compilation
+      about the same (10–12 s). A forward transform: custom derivative rules are not kept, so a
+      gradient through a study's program is for "vmap".
+    """
 
     name: str
     vmap: Callable
@@ -414,4 +428,5 @@ BATCHINGS.register(Batching("vmap", lambda fn, in_axes, one: jax.vmap(fn, in_axe
                             "jax.vmap of the physics as written: the reference"))
 BATCHINGS.register(Batching("soa", lambda fn, in_axes, one: vmap(once(fn, one), in_axes),
                             "structure of arrays (`vmap`), sines and cosines by polynomial and the step's "
-                            "reused values computed once (`smallmat.once`): the same numbers to round-off"))
+                            "reused values computed once (`smallmat.once`): the same numbers to round-off, "
+                            "about 10x the throughput on XLA:CPU"))
