@@ -207,7 +207,7 @@ def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode != 0
+    assert proc.returncode == 128 + signal.SIGKILL, proc.returncode  # the launcher passes on how worker 1 ended
     assert stopped_after < 30, stopped_after  # the launcher stops the survivor at once (SIGTERM, then SIGKILL)
     assert "error: worker 1 of 2 was killed by SIGKILL" in text, text[-4000:]
     assert "--resume" in text
