@@ -59,11 +59,10 @@ def cmd_run(args) -> int:
     out = _out(args, cfg)
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
     _jax_setup()
-    from smojax.report.dispatch import make_report
     from smojax.study.run import run
 
     _admissible(cfg, args.force)
-    res = run(cfg, out, overwrite=args.overwrite, finish=make_report, check_convergence=args.check_convergence)
+    res = run(cfg, out, overwrite=args.overwrite, finish=_report(args), check_convergence=args.check_convergence)
     print(f"{cfg['name']}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
           f"run {res.meta['run_seconds']:.2f} s)")
     conv = res.metrics.get("convergence")
@@ -71,7 +70,7 @@ def cmd_run(args) -> int:
         print("convergence at dt/2: " + ", ".join(f"{k} {100 * conv[k]:.2g} %" for k in conv["values"])
               + (" — converged" if conv["converged"] else
                  f" — NOT converged (a change ≥ {100 * conv['tolerance']:g} %): the numbers are the integrator's"))
-    print(f"results in {out}, report {out / 'report.html'}")
+    print(_where(args, out))
     return 0
 
 
@@ -118,13 +117,13 @@ def cmd_sweep(args) -> int:
         if is_comparison(cfg):
             run_compare(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
                         dtype=args.dtype, resume_command=again)
-            if lead:
+            if lead and _report(args):
                 make_report(out)
         else:
             run_sweep(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
-                      dtype=args.dtype, resume_command=again, finish=make_report if lead else None)
+                      dtype=args.dtype, resume_command=again, finish=_report(args) if lead else None)
         if lead:
-            print(f"results in {out}, report {out / 'report.html'}")
+            print(_where(args, out))
     except BaseException as exc:
         if not args.distributed:
             raise
@@ -197,17 +196,16 @@ def cmd_tune(args) -> int:
     cfg = _load(args)
     out = _out(args, cfg)
     _jax_setup()
-    from smojax.report.dispatch import make_report
     from smojax.report.tune import toml_block
     from smojax.study.tune import tune
 
     _admissible(cfg, args.force)
-    res = tune(cfg, out, overwrite=args.overwrite, finish=make_report)
+    res = tune(cfg, out, overwrite=args.overwrite, finish=_report(args))
     v = res["runs"][res["best_run"]]["validation"]
     print(f"{cfg['name']}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
           f"rms_error {v['rms_error']:.4g}, chatter_tv {v['chatter_tv']:.4g} 1/s  ({res['tune_seconds']:.1f} s)")
     print(toml_block(res["tuned"], cfg))
-    print(f"results in {out}, report {out / 'report.html'}")
+    print(_where(args, out))
     return 0
 
 
@@ -223,6 +221,17 @@ def cmd_report(args) -> int:
     path = make_report(Path(args.dir), chatter_limit=args.chatter_limit)
     print(f"report: {path}")
     return 0
+
+
+def _where(args, out: Path) -> str:
+    return f"results in {out}" + ("" if args.no_report else f", report {out / 'report.html'}")
+
+
+def _report(args):
+    """What a command draws into its results folder before it is final: the report, unless --no-report."""
+    from smojax.report.dispatch import make_report
+
+    return None if args.no_report else make_report
 
 
 def _admissible(cfg, force: bool) -> None:
@@ -258,6 +267,8 @@ def parser() -> argparse.ArgumentParser:
             sp.add_argument("--out", help="results folder (default results/<name>)")
             sp.add_argument("--overwrite", action="store_true", help="replace an existing results folder")
             sp.add_argument("--force", action="store_true", help="run even if the design checks fail")
+            sp.add_argument("--no-report", action="store_true",
+                            help="write the results without drawing their report (smojax report DIR draws it later)")
 
     r = sub.add_parser("run", help="one scenario, with traces and figures")
     common(r)
