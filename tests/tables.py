@@ -15,10 +15,10 @@ from smojax.dynamics.metrics import FLOAT_METRICS as METRICS
 RTOL = 1e-10
 
 
-def assert_same_table(got: pd.DataFrame, want: pd.DataFrame) -> None:
+def assert_same_table(got: pd.DataFrame, want: pd.DataFrame, rtol: float = RTOL) -> None:
     assert list(got.columns) == list(want.columns)
     exact = [c for c in want.columns if c not in METRICS]
     pd.testing.assert_frame_equal(got[exact].reset_index(drop=True), want[exact].reset_index(drop=True),
                                   check_exact=True)
     pd.testing.assert_frame_equal(got[list(METRICS)].reset_index(drop=True),
-                                  want[list(METRICS)].reset_index(drop=True), check_exact=False, rtol=RTOL, atol=0)
+                                  want[list(METRICS)].reset_index(drop=True), check_exact=False, rtol=rtol, atol=0)

@@ -226,7 +226,9 @@ def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, mo
     monkeypatch.setattr(chunks.Engine, "finish", finish)
     straight = run_sweep(load(study_file, ["observer.rho2=11.0"]), tmp_path / "straight", chunk_size=1,
                          dtype="float32", **quiet())
-    assert_same_table(pd.read_parquet(out / "samples.parquet"), straight.samples)
+    # float32 in two processes: the CLI's process compiles with its own device split and XLA flags, which
+    # round differently (measured 9e-6 relative on rms_error after 200 steps); the draws stay bit for bit
+    assert_same_table(pd.read_parquet(out / "samples.parquet"), straight.samples, rtol=1e-4)
 
 
 def test_resume_command_names_the_executable():
