@@ -53,7 +53,8 @@ def test_mpmath_reference_is_the_sine_to_the_last_bit():
 
 
 # What the kernels meet (measured on these arguments: float64 1.6 ulp of the result, 0.81 ulp of 1;
-# float32 1.4 and 0.72; on 5 000 other moderate arguments float64 reached 2.2 and float32 1.5). The absolute bound holds everywhere; the relative one away from the zeros,
+# float32 1.4 and 0.72; on 5 000 other moderate arguments float64 reached 2.2 and float32 1.5), as the
+# module's docstring states. The absolute bound holds everywhere; the relative one away from the zeros,
 # where the reduced argument's rounding is large against the tiny result.
 MET = {np.float64: (2.5, 0.85), np.float32: (1.75, 0.85)}
 
@@ -66,16 +67,6 @@ def test_forward_accuracy_against_200_bit_references(dtype, name):
     assert ab.max() <= abs_bound, ab.max()
     away = np.abs(ref) >= 1e-3
     assert away.sum() > 4000 and rel[away].max() <= rel_bound, rel[away].max()
-
-
-@pytest.mark.xfail(strict=True, reason="fastmath's docstring claims 0.5 ulp (float64, |x| < 1e9) and 1 ulp "
-                   "(float32, |x| < 1e3) against 200-bit references; measured 2.2 and 1.5 ulp away from the zeros "
-                   "and up to 2.6e4 ulp of the result at the float nearest a zero of cos (0.51 ulp of 1)")
-@pytest.mark.parametrize("dtype, claim", [(np.float64, 0.5), (np.float32, 1.0)])
-@pytest.mark.parametrize("name", ["sin", "cos"])
-def test_forward_accuracy_as_the_docstring_claims(dtype, claim, name):
-    rel, _, _ = _errors(dtype, name)
-    assert rel.max() <= claim, rel.max()
 
 
 # up to COARSE: backward stable; beyond, 16 ulp of x span more than 2π, so that every value in [−1, 1]

@@ -9,13 +9,18 @@ exact while |k| < 2²⁰ in float64, 2¹⁶ in float32), the sine or cosine of t
 picks and signs the result. No branch: every element takes the same path, so XLA vectorises it
 over the samples (0.9 ns per float64 element).
 
-Accuracy, measured against 200-bit references (tests/test_fastmath.py):
-* float64: within 0.5 ulp of the result for |x| < 1e9, as XLA's own;
-* float32: within 1 ulp for |x| < 1e3;
-* beyond (float64 to 2⁵¹, float32 to 2²²), where the argument's own rounding moves the sine by
-  more than that: within 2 ulp of the exact sine of a float within 8 ulp of x (backward stable);
-* further out 16 ulp of x span more than 2π, so that every value in [−1, 1] is such a sine; the
-  result stays in [−1, 1].
+Accuracy, measured against 200-bit references (tests/test_fastmath.py), for float64 |x| < 1e9 and
+float32 |x| < 1e3:
+* within 0.85 ulp of 1 everywhere (measured 0.81 float64, 0.72 float32);
+* away from the zeros (|result| ≥ 1e-3), within 2.2 ulp of the result in float64 and 1.5 ulp in
+  float32 (tested at 2.5 and 1.75). Near a zero of sin or cos the rounding of the reduced argument
+  is large against the tiny result, and the relative error grows: 2.6e4 ulp of the result at the
+  float nearest a zero of cos. XLA's sin is within 0.5 ulp there. This is why the fast path is an
+  option, with `jax.vmap` and XLA's sin as the reference.
+Beyond those ranges (float64 to 2⁵¹, float32 to 2²²), the argument's own rounding moves the sine by
+more than that. The result is within 2 ulp of the exact sine of a float within 8 ulp of x
+(backward stable). Further out, 16 ulp of x span more than 2π, so every value in [−1, 1] is such a
+sine; the result stays in [−1, 1].
 inf and NaN give NaN.
 """
 from __future__ import annotations
