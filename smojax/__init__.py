@@ -1,7 +1,7 @@
 """smojax: Monte-Carlo robustness studies of sliding-mode fault-reconstruction observers in JAX.
 
 Public API (the CLI `smojax run | sweep | design | report` is built on it):
-  Plant, InputLaw, linear_system, example_61, example_62    the plant (2.1)–(2.2) (System: the same class)
+  Plant, InputLaw, linear_system, example_61, example_62    the plant (2.1)–(2.2)
   decouple, Decoupled                                       Section 3
   Design                                                    observer (4.2)–(4.8)
   SCHEMES, ButcherTableau, Scheme                           integration schemes (registry)
@@ -55,6 +55,6 @@ def __dir__():
 
 __all__ = ["AssumptionError", "ButcherTableau", "Check", "ConfigError", "Decoupled", "Design", "DesignReport",
            "Experiment", "FAULTS", "INJECTIONS", "InjectionLaw", "InputLaw", "METRICS", "MetricSpec", "NOISES",
-           "PLANTS", "Plant", "PlantError", "SCHEMES", "Scheme", "System", "admissibility", "check_design", "constrained_lyap", "decouple",
+           "PLANTS", "Plant", "PlantError", "SCHEMES", "Scheme", "admissibility", "check_design", "constrained_lyap", "decouple",
            "example_61", "example_62", "invariant_zeros", "linear_system", "load_config", "lyap",
            "make_simulator", "obsv", "place", "propose", "register_plant", "stability_warning", "step", "synthesize"]

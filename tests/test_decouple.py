@@ -26,7 +26,7 @@ def test_example_61_matches_6_5_and_6_6():
     # the nonlinearity of (6.6): T f(T⁻¹z): [−0.2(z12 + z2), 0.2|z11 + z12 + z2|, 0.5 sin z2]
     s = example_61()
     z = np.array([0.3, -0.7, 1.1])
-    fb = dec.T @ np.asarray(s.nonlinearity(dec.Tinv @ z, np.zeros(1), 0.0, s.matrices()["coeffs"]))
+    fb = dec.T @ np.asarray(s.nonlinearity(0.0, dec.Tinv @ z, np.zeros(1), s.matrices()["coeffs"]))
     assert_allclose(fb, [-0.2 * (z[1] + z[2]), 0.2 * abs(z.sum()), 0.5 * np.sin(z[2])], atol=1e-12)
 
 

@@ -219,3 +219,9 @@ def test_plant_api_refuses_bad_definitions():
         p.check()
     with pytest.raises(ConfigError, match="unknown parameter"):
         p.with_params(k=1.0)
+
+
+def test_system_is_a_deprecated_name_of_plant():
+    with pytest.warns(DeprecationWarning, match="use smojax.Plant"):
+        from smojax.model import system
+        assert system.System is Plant

@@ -1,4 +1,4 @@
-"""From a validated config to the objects of a simulation: System, Decoupled, Design, params.
+"""From a validated config to the objects of a simulation: Plant, Decoupled, Design, params.
 
 `Experiment` is the design-time half (NumPy, once); `simulator()` gives the run-time half (JAX).
 `PARAM_PATHS` says which config keys are per-sample array leaves of the params dict, i.e. which
@@ -27,7 +27,7 @@ from smojax.dynamics.schemes import SCHEMES, stability_ratio, stability_warning
 from smojax.dynamics.simulate import make_simulator
 from smojax.dynamics.timegrid import GRIDS
 from smojax.model import synthesis
-from smojax.model.system import InputLaw, Plant, System
+from smojax.model.system import InputLaw, Plant
 
 # config key -> path in the params dict (tuple). Vectors/matrices keep their shape per sample.
 _PATHS = {
@@ -91,7 +91,7 @@ def build_system(cfg: dict) -> Plant:
     return plant.replace(u=law)
 
 
-def check_signals(cfg: dict, system: System) -> None:
+def check_signals(cfg: dict, system: Plant) -> None:
     """Initial states and disturbance channels must fit the plant's n and q."""
     m = system.matrices()
     n, q = m["A"].shape[0], m["D"].shape[1]
@@ -103,7 +103,7 @@ def check_signals(cfg: dict, system: System) -> None:
                           f"channel), got {np.shape(cfg['disturbance']['amplitude'])}")
 
 
-def check_measurement(cfg: dict, system: System) -> None:
+def check_measurement(cfg: dict, system: Plant) -> None:
     """The sensor, the noise and a sampled observer's period must fit each other and the plant."""
     p = system.matrices()["C"].shape[0]
     noise, sensor, obs, sol = cfg["noise"], cfg["sensor"], cfg["observer"], cfg["solver"]
@@ -155,7 +155,7 @@ class Experiment:
     cfg: dict
 
     @cached_property
-    def system(self) -> System:
+    def system(self) -> Plant:
         return build_system(self.cfg)
 
     @cached_property

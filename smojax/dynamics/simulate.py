@@ -37,7 +37,7 @@ from smojax.dynamics.observer import observer_rhs, sigmas
 from smojax.dynamics.sampled import DISCRETISATIONS, IMPLEMENTATIONS, Discretisation
 from smojax.dynamics.schemes import SCHEMES, ButcherTableau, Scheme, sliding_gains
 from smojax.numerics.smallmat import matvec as mv, reused
-from smojax.model.system import System
+from smojax.model.system import Plant
 from smojax.dynamics.timegrid import GRIDS, StepGrid
 
 
@@ -57,7 +57,7 @@ class Model:
     plant: dict           # A B C D E and coeffs of this sample's plant
     disturbance: dict     # this sample's d(t) constants (`signals.disturbance_terms`)
     held: dict | None     # semi-implicit: the held injections' gain J and directions E (`held_injection_gain`)
-    system: System
+    system: Plant
     scheme: Scheme
     fault_kind: str
     noise_kind: str
@@ -132,7 +132,7 @@ def plant_rhs(model: Model, params, t, x, ny, buffer):
     u = model.system.input_law(t, y)
     fa = signals.fault(model.fault_kind, params["fault"], t, u)
     d = signals.disturbance(model.disturbance, t)
-    dx = (mv(pl["A"], x) + model.system.nonlinearity(x, u, t, pl["coeffs"]) + pl["E"] * fa + mv(pl["D"], d)
+    dx = (mv(pl["A"], x) + model.system.nonlinearity(t, x, u, pl["coeffs"]) + pl["E"] * fa + mv(pl["D"], d)
           + mv(pl["B"], u))
     return dx, Stage(v=mv(model.dec.S, y), u=u, fault=fa, d=d)
 
@@ -145,7 +145,7 @@ def _plant_step(model: Model, params, state: State, t, dt):
 
 def _fbar(model: Model, t, zh, u):
     """f̄ = T f(T⁻¹ẑ, u, t) with the nominal coefficients: the observer's copy of the nonlinearity."""
-    return mv(model.dec.T, model.system.nonlinearity(mv(model.dec.Tinv, zh), u, t, model.coeffs))
+    return mv(model.dec.T, model.system.nonlinearity(t, mv(model.dec.Tinv, zh), u, model.coeffs))
 
 
 def _observer_step(model: Model, des, t, zh, q, stages, dt, w=None):
@@ -338,7 +338,7 @@ def injection_directions(dec: Decoupled, dtype=None):
     return jnp.zeros((2, n), dtype).at[0, :dec.n1].set(dec.E1).at[1, dec.n1:].set(dec.E2)
 
 
-def make_model(system: System, dec: Decoupled, coeffs: dict, params, *, scheme: str, fault_kind: str,
+def make_model(system: Plant, dec: Decoupled, coeffs: dict, params, *, scheme: str, fault_kind: str,
                noise_kind: str, metrics: MetricSpec, t_final: float, dtype, grid: StepGrid = GRIDS["uniform"],
                discretisation: str | None = None) -> Model:
     """One sample's Model (traceable): `coeffs` are the nominal coefficients of f (the observer's).
@@ -378,7 +378,7 @@ def initial_state(model: Model, params, dtype, max_delay: int = 0) -> State:
                  held=held, acc=metric_acc.init(dtype))
 
 
-def make_simulator(system: System, dec: Decoupled, *, fault_kind: str, noise_kind: str, scheme: str,
+def make_simulator(system: Plant, dec: Decoupled, *, fault_kind: str, noise_kind: str, scheme: str,
                    n_steps: int, t_final: float, metrics: MetricSpec = MetricSpec(), record_every: int = 0,
                    dtype=jnp.float64, checkpoint: bool = False, grid: StepGrid = GRIDS["uniform"],
                    implementation: str = "continuous", discretisation: str = "implicit",

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 import scipy.linalg as sla
 
-from smojax.model.system import AssumptionError, System, is_observable
+from smojax.model.system import AssumptionError, Plant, is_observable
 
 TOL = 1e-9
 
@@ -181,7 +181,7 @@ def _general_form(m):
     return np.vstack([Nx, M @ C]), np.vstack([N, M])
 
 
-def decouple(system: System, method: str = "auto", T=None, S=None, physical=None) -> Decoupled:
+def decouple(system: Plant, method: str = "auto", T=None, S=None, physical=None) -> Decoupled:
     """Transform (2.1)–(2.2) into (3.9)–(3.10).
 
     Args:

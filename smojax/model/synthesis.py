@@ -9,7 +9,7 @@
   invariant_zeros(A, E, C)           zeros of (A, E, C) when rank(CE) = rank(E)
   necessary_conditions(A, C, E, ...) which necessary condition of (4.6)–(4.8) fails, in words
 
-The fault is scalar throughout (E a vector), as in `System`. Every certificate returned here is
+The fault is scalar throughout (E a vector), as in `Plant`. Every certificate returned here is
 checked numerically (eigenvalues of P and Q, residual of (4.8)) before it is returned; a failed
 check raises `AssumptionError` naming the condition.
 """

@@ -18,7 +18,7 @@ style of python-control's `nlsys`:
 * `states` and `outputs` name the signals in tables and reports; `doc` describes the plant.
 
 What the engine (`smojax.dynamics.simulate`) uses, for one sample: `build(physical)` (A…E with jnp, traced
-with the sample's parameters), `nonlinearity(x, u, t, params)`, `physical` (the nominal
+with the sample's parameters), `nonlinearity(t, x, u, params)`, `physical` (the nominal
 parameters), `input_law(t, y)` and `matrices()` (the nominal matrices as float64 NumPy, shapes
 checked). `check()` traces f, u and the matrices once and raises `PlantError` naming the plant
 file, the function and the fix when one of them is wrong.
@@ -179,8 +179,8 @@ class Plant:
         out["coeffs"] = p
         return out
 
-    def nonlinearity(self, x, u, t, params):
-        """f(t, x, u, params) of (2.1) (the engine's argument order: x, u, t, params)."""
+    def nonlinearity(self, t, x, u, params):
+        """f(t, x, u, params) of (2.1): the plant's own f, or zero where it has none."""
         return (self.f or _zero_f)(t, x, u, params)
 
     @property
@@ -294,7 +294,13 @@ class Plant:
                     params=dict(m["coeffs"]), nonlinear=self.f is not None, own_input=self.own_input)
 
 
-System = Plant  # the engine's name for it
+def __getattr__(name):
+    if name == "System":  # the old second name of Plant
+        import warnings
+
+        warnings.warn("smojax.System is Plant under an old name; use smojax.Plant", DeprecationWarning, stacklevel=2)
+        return Plant
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _check_shapes(m, plant=None):

@@ -1,7 +1,7 @@
 """`smojax design`: the paper's conditions on a given design, checked one by one.
 
 One function per part of the paper returns its `Check`s, each "holds", "fails" or "not checked" with
-its numbers; they take the objects of a design (`System`, `Decoupled`, `Design`) and plain numbers,
+its numbers; they take the objects of a design (`Plant`, `Decoupled`, `Design`) and plain numbers,
 never a config:
 
   section_2_checks(system)                        Section 2: n > p > q, Assumptions 2.1, 2.3
@@ -48,7 +48,7 @@ from smojax.engine.store import jsonable
 from smojax.numerics import float64
 from smojax.dynamics.schemes import SCHEMES, sliding_gains, stability_ratio
 from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
-from smojax.model.system import AssumptionError, System, is_observable
+from smojax.model.system import AssumptionError, Plant, is_observable
 
 HOLDS, FAILS, NOT_CHECKED = "holds", "fails", "not checked"
 
@@ -215,7 +215,7 @@ def _jacobian_fn(f):
     import jax
 
     def fbar(z, u, t, T, Tinv, coeffs):
-        return T @ f(Tinv @ z, u, t, coeffs)
+        return T @ f(t, Tinv @ z, u, coeffs)
 
     return jax.jit(jax.vmap(jax.jacfwd(fbar), in_axes=(0, 0, 0, None, None, None)))
 
@@ -289,7 +289,7 @@ class Lipschitz:
                 "(an estimate, not a proof)")
 
 
-def lipschitz_bounds(system: System, dec: Decoupled, gamma3: float | None = None,
+def lipschitz_bounds(system: Plant, dec: Decoupled, gamma3: float | None = None,
                      gamma4: float | None = None, where: LipschitzBox = LipschitzBox()) -> Lipschitz:
     """γ3, γ4 for the conditions: the given ones, and the sampled estimates they are checked against."""
     w = where
@@ -484,7 +484,7 @@ def stability_table(design: Design, dec: Decoupled, scheme: str, dt: float) -> d
 # ----------------------------------------------------------------------------- the checks, by section
 
 
-def section_2_checks(system: System) -> list[Check]:
+def section_2_checks(system: Plant) -> list[Check]:
     """Section 2: n > p > q for (2.1)–(2.2); Assumption 2.1: D has full column rank q and
     rank(CD) = rank(D); Assumption 2.3: (A, C) is observable."""
     m = system.matrices()
