@@ -1,14 +1,16 @@
 """`smojax sweep`: a Monte-Carlo study, chunked, resumable, reproducible.
 
 The study (`smojax.config.study`) maps a global sample index to its parameters; the engine
-(`smojax.engine.runner`) runs a chunk of samples as one compiled `jit(soa.vmap(simulate))`. A chunk is a
+(`smojax.engine.runner`) runs a chunk of samples as one compiled `jit(vmap(simulate))` (the batching
+of `solver.batching`: plain `jax.vmap`, or the structure-of-arrays layout). A chunk is a
 function of its global sample indices only — `compute_chunk(c)` covers samples
 [c·chunk_size, (c+1)·chunk_size) — so chunks can be computed in any order, by any process, on any
 number of devices, and give the same rows.
 
-One job per module: `sweep_plan` (the plan: `plan`, `Plan`, `study_bounds`), `analysis` (the
-summary, shared with the report), `sweep_resume` (the chunk files, done chunks, the folder check,
-the resume command), and this one: the loop over the chunks with its progress bar (`run_sweep`).
+One job per module: `plan` (the plan: `plan`, `Plan`, `study_bounds`), `chunks` (a chunk's compiled
+runner and rows), `analysis` (the summary, shared with the report), `resume` (done chunks, the
+folder check, the resume command), and this one: the loop over the chunks with its progress bar
+(`run_sweep`).
 
 Results folder:
   config.toml          the resolved config (with sweep.chunk_size and sweep.dtype filled in)
