@@ -345,6 +345,15 @@ def plant_record(cfg: dict) -> dict | None:
         return None
 
 
+def publish(staging: Path, out: Path, kind: str, finish=None) -> None:
+    """Finish a staging folder and move it into place: `finish(staging)` adds what the caller draws
+    (the CLI: the report), every file there is recorded as smojax's, then `replace_dir`."""
+    if finish is not None:
+        finish(staging)
+    claim(staging, kind, [p.name for p in Path(staging).iterdir() if p.is_file()])
+    replace_dir(staging, out)
+
+
 def replace_dir(staging: Path, out: Path) -> None:
     """Move a finished staging folder into place. The old results in `out` (--overwrite) go last,
     and only the files smojax wrote there; the user's own files in it are kept."""

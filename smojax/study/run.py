@@ -91,10 +91,7 @@ def run(cfg: dict, out: Path | None, overwrite: bool = False, finish: Callable[[
             results.write_json(staging / "meta.json", meta)
             results.write_json(staging / "metrics.json", metrics)
             results.write_parquet(staging / "trace.parquet", df)
-            if finish is not None:
-                finish(staging)
-            results.claim(staging, "run", [p.name for p in staging.iterdir() if p.is_file()])
-            results.replace_dir(staging, out)
+            results.publish(staging, out, "run", finish)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise

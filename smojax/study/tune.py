@@ -35,6 +35,7 @@ and the costs), tune.parquet (one row per run and step), and the report (report.
 from __future__ import annotations
 
 import math
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -354,16 +355,17 @@ def _map(obj: Objective, spec: TuneSpec, val) -> dict:
 def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = results.make_staging(out)
-    results.claim(staging, "tune")
-    results.write_config(staging, cfg)
-    # run_seconds: the descent and the map without their compilation (which JAX does on first calls)
-    busy = res["tune_seconds"] + (res["map"]["seconds"] if "map" in res else 0.0)
-    results.write_json(staging / "meta.json", results.meta(
-        cfg, dtype="float64", kind="tune", scheme=cfg["solver"]["scheme"], steps=res["simulation_steps"],
-        compile_seconds=res["compile_seconds"], run_seconds=max(busy - res["compile_seconds"], 0.0)))
-    results.write_json(staging / "tune.json", res)
-    results.write_parquet(staging / "tune.parquet", path)
-    if finish is not None:
-        finish(staging)
-    results.claim(staging, "tune", [p.name for p in staging.iterdir() if p.is_file()])
-    results.replace_dir(staging, out)
+    try:
+        results.claim(staging, "tune")
+        results.write_config(staging, cfg)
+        # run_seconds: the descent and the map without their compilation (which JAX does on first calls)
+        busy = res["tune_seconds"] + (res["map"]["seconds"] if "map" in res else 0.0)
+        results.write_json(staging / "meta.json", results.meta(
+            cfg, dtype="float64", kind="tune", scheme=cfg["solver"]["scheme"], steps=res["simulation_steps"],
+            compile_seconds=res["compile_seconds"], run_seconds=max(busy - res["compile_seconds"], 0.0)))
+        results.write_json(staging / "tune.json", res)
+        results.write_parquet(staging / "tune.parquet", path)
+        results.publish(staging, out, "tune", finish)
+    except BaseException:  # the old folder stays as it was, and no half-written staging folder is left
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
