@@ -27,6 +27,7 @@ from smojax.cli import main
 from smojax.config import ConfigError, for_folder, load, to_toml
 from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.signals import FAULTS
+from smojax import registry
 from smojax.engine import distributed
 from smojax.study.sweep import run_sweep
 
@@ -105,7 +106,10 @@ def folder(tmp_path_factory):
     for name, text in (("study.toml", STUDY), ("compare.toml", COMPARE), ("tune.toml", TUNE)):
         (d / name).write_text(text)
     yield d
+    # forget the law and the module that registered it (imported once per file content), so that a
+    # later config naming the same file imports it again and registers the law anew
     INJECTIONS.unregister("power_rate")
+    registry._MODULES.pop(registry.file_hash(PLUGIN), None)
 
 
 @pytest.fixture(scope="module")
