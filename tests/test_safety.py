@@ -247,13 +247,13 @@ def test_done_chunks_of_a_5000_chunk_plan_reads_each_file_once(tmp_path, monkeyp
     p = plan(cfg, chunk_size=1)
     assert p.n_chunks == 5000
     out = tmp_path / "o"
-    sweep_resume.chunk_dir(out).mkdir(parents=True)
+    results.chunk_dir(out).mkdir(parents=True)
     done = list(range(0, 5000, 50))
     for c in done:
-        pq.write_table(pa.table({"sample": p.chunk_samples(c)}), sweep_resume.chunk_path(out, c))
-    sweep_resume.chunk_path(out, 7).write_bytes(b"PAR1 truncated")  # a crash mid-write: redone
-    pq.write_table(pa.table({"sample": np.array([1, 2])}), sweep_resume.chunk_path(out, 9))  # wrong rows
-    (sweep_resume.chunk_dir(out) / "notes.txt").write_text("not a chunk")
+        pq.write_table(pa.table({"sample": p.chunk_samples(c)}), results.chunk_path(out, c))
+    results.chunk_path(out, 7).write_bytes(b"PAR1 truncated")  # a crash mid-write: redone
+    pq.write_table(pa.table({"sample": np.array([1, 2])}), results.chunk_path(out, 9))  # wrong rows
+    (results.chunk_dir(out) / "notes.txt").write_text("not a chunk")
     reads = []
     real = sweep_resume.chunk_is_complete
     monkeypatch.setattr(sweep_resume, "chunk_is_complete", lambda f, s: reads.append(f) or real(f, s))

@@ -15,6 +15,7 @@ import pytest
 from smojax.config import ConfigError, load
 from smojax.study.convergence import CHECKED
 from smojax.study import convergence
+from smojax.engine import store as results
 from smojax.study import sweep_convergence as sc
 from smojax.study.sweep import run_sweep
 from smojax.study.plan import plan
@@ -72,7 +73,7 @@ def test_rerun_samples_are_the_studys_samples(study):
     rows = res.samples.set_index("sample").loc[conv["sample"]]
     for m in CHECKED:
         np.testing.assert_array_equal(conv[m + "_dt"], rows[m])
-    fine = pd.read_parquet(sc.chunk_path(res.out, 2, 0))  # the same draws, the step halved
+    fine = pd.read_parquet(results.convergence_chunk_path(res.out, 2, 0))  # the same draws, the step halved
     np.testing.assert_array_equal(fine["disturbance.phase[0,1]"], rows["disturbance.phase[0,1]"])
     np.testing.assert_array_equal(fine["solver.dt"], rows["solver.dt"] / 2)
     np.testing.assert_array_equal(conv["rms_error_dt2"], fine["rms_error"])
@@ -124,7 +125,7 @@ def test_resume_reuses_the_reruns_and_redoes_a_lost_one(study, tmp_path):
     again = run_sweep(_cfg(), out, resume=True, progress=False, stream=io.StringIO())
     assert len(again.meta["sessions"]) == 1  # a finished study: nothing computed, reruns included
     pd.testing.assert_frame_equal(again.summary, res.summary)
-    sc.chunk_path(out, 4, 0).unlink()
+    results.convergence_chunk_path(out, 4, 0).unlink()
     (out / sc.TABLE).unlink()
     again = run_sweep(_cfg(), out, resume=True, progress=False, stream=io.StringIO())
     last = again.meta["sessions"][-1]

@@ -18,7 +18,6 @@ from smojax.engine import store as results
 from smojax.config import ConfigError, for_folder
 from smojax.study.plan import Plan, plan
 
-chunk_dir, chunk_path, chunk_files = results.chunk_dir, results.chunk_path, results.chunk_files  # the folder's layout
 
 
 def chunk_is_complete(f: Path, samples: np.ndarray) -> bool:
@@ -48,13 +47,13 @@ def chunk_is_complete(f: Path, samples: np.ndarray) -> bool:
 def done_chunks(out: Path, p: Plan) -> set[int]:
     """Chunks whose file exists and holds exactly that chunk's samples (a damaged file is redone).
     O(number of chunk files): one listing of out/chunks and one footer read per file."""
-    return {c for c, f in chunk_files(out).items()
+    return {c for c, f in results.chunk_files(out).items()
             if c < p.n_chunks and chunk_is_complete(f, p.chunk_samples(c))}
 
 
 def read_samples(out: Path, p: Plan) -> pd.DataFrame:
     """The rows of every chunk, in sample order; refuses chunk files that do not hold each sample once."""
-    samples = pd.concat([pd.read_parquet(chunk_path(out, c)) for c in range(p.n_chunks)],
+    samples = pd.concat([pd.read_parquet(results.chunk_path(out, c)) for c in range(p.n_chunks)],
                         ignore_index=True).sort_values("sample", ignore_index=True)
     if not np.array_equal(samples["sample"].to_numpy(), np.arange(p.n_samples)):
         raise RuntimeError(f"{out}: the chunk files do not hold samples 0…{p.n_samples - 1} exactly once")

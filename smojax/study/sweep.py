@@ -46,7 +46,7 @@ from smojax.study.analysis import summarize
 from smojax.config import ConfigError
 from smojax.study.chunks import Engine
 from smojax.study.plan import Plan, study_bounds
-from smojax.study.resume import chunk_dir, chunk_path, done_chunks
+from smojax.study.resume import done_chunks
 
 
 @dataclass
@@ -106,7 +106,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
             sweep_resume.start_folder(work, p)
         else:
             results.claim(work, "sweep", ["study.json", "config.toml", "meta.json"])
-        chunk_dir(work).mkdir(parents=True, exist_ok=True)
+        results.chunk_dir(work).mkdir(parents=True, exist_ok=True)
         have = done_chunks(work, p)  # once: one listing and one footer per chunk file
         todo = [c for c in range(p.n_chunks) if c not in have]
         try:
@@ -164,7 +164,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
     def hint() -> str:
         if staging is not None:
             return f"the study in {out} is untouched (the new one was computed apart and is dropped)"
-        return (f"{len(done)} of {p.n_chunks} chunks are saved in {chunk_dir(out)}; resume with:\n  "
+        return (f"{len(done)} of {p.n_chunks} chunks are saved in {results.chunk_dir(out)}; resume with:\n  "
                 f"{resume_command or sweep_resume.resume_command(out)}")
 
     def drop_staging():
@@ -188,7 +188,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
                     pending.append(engine.submit(queue.popleft()))
                 c, df = engine.finish(pending.popleft())
                 if lead:
-                    results.write_parquet(chunk_path(work, c), df)
+                    results.write_parquet(results.chunk_path(work, c), df)
                 done.add(c)
                 session["chunks"] += 1
                 session["samples"] += len(df)

@@ -62,7 +62,6 @@ VERDICT = "converged"
 # ---------------------------------------------------------------- the reruns
 
 
-chunk_path = results.convergence_chunk_path  # chunk c of the rerun at dt/factor (the folder's layout)
 
 
 def pieces(p) -> list[np.ndarray]:
@@ -106,7 +105,7 @@ def rerun(p, out: Path, *, lead: bool = True, devices=None, progress: bool = Fal
     ids = [(f, c) for f in FACTORS for c in range(len(parts))]
     todo = None
     if lead:
-        todo = [i for i, (f, c) in enumerate(ids) if not _holds(chunk_path(out, f, c), parts[c])]
+        todo = [i for i, (f, c) in enumerate(ids) if not _holds(results.convergence_chunk_path(out, f, c), parts[c])]
     todo = distributed.broadcast_chunks(todo, len(ids))
     done = dict(samples=0, compile_seconds=0.0, run_seconds=0.0)
     if not todo:
@@ -130,7 +129,7 @@ def rerun(p, out: Path, *, lead: bool = True, devices=None, progress: bool = Fal
                 c, h = pending.popleft()
                 metrics, cols = ChunkRunner.result(h)
                 if lead:
-                    results.write_parquet(chunk_path(out, f, c), chunk_frame(rp.study, parts[c], cols, metrics))
+                    results.write_parquet(results.convergence_chunk_path(out, f, c), chunk_frame(rp.study, parts[c], cols, metrics))
                 done["samples"] += len(parts[c])
                 done["run_seconds"] += time.perf_counter() - t0
                 t0 = time.perf_counter()
@@ -166,7 +165,7 @@ def rows(out: Path, p, samples: pd.DataFrame) -> pd.DataFrame:
     frame.update({k: base[k].to_numpy() for k in dims})
     at = {1: base.reset_index()}
     for f in FACTORS:
-        fine = pd.concat([pd.read_parquet(chunk_path(out, f, c)) for c in range(len(parts))], ignore_index=True)
+        fine = pd.concat([pd.read_parquet(results.convergence_chunk_path(out, f, c)) for c in range(len(parts))], ignore_index=True)
         if not np.array_equal(fine["sample"].to_numpy(), s):
             raise RuntimeError(f"{out / results.CONVERGENCE_CHUNKS}: the dt/{f} rows do not hold the rerun samples in order")
         same = [k for k in dims if k != "solver.dt"]  # the one key the refinement changes
