@@ -98,16 +98,22 @@ METRIC_COLUMNS = ["rms_error", "max_error", "chatter_tv", "state_rms_error"]
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    """A study folder with the plugin in laws/ (named relative to the config files); the plugin's
-    law is unregistered when the module's tests are done."""
+    """A study folder with the plugin in laws/ (named relative to the config files)."""
     d = tmp_path_factory.mktemp("plugins")
     (d / "laws").mkdir()
     shutil.copy(PLUGIN, d / "laws" / "my_law.py")
     for name, text in (("study.toml", STUDY), ("compare.toml", COMPARE), ("tune.toml", TUNE)):
         (d / name).write_text(text)
     yield d
-    # forget the law and the module that registered it (imported once per file content), so that a
-    # later config naming the same file imports it again and registers the law anew
+
+
+@pytest.fixture(autouse=True)
+def forget_the_plugin():
+    """After each test, forget the law and the module that registered it (imported once per file
+    content): a later config naming the file imports it again and registers the law anew, and a test
+    of another module that the same worker runs next sees the package without it (its declared
+    observer.alpha would otherwise be a key of every config that worker resolves)."""
+    yield
     INJECTIONS.unregister("power_rate")
     registry._MODULES.pop(registry.file_hash(PLUGIN), None)
 

@@ -16,8 +16,10 @@ from pathlib import Path
 
 import pytest
 
+from smojax import registry
 from smojax.cli import main
 from smojax.config import for_folder, load, to_toml
+from smojax.dynamics.injection import INJECTIONS
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 SHIPPED = sorted(p for p in EXPERIMENTS.rglob("*.toml"))
@@ -68,6 +70,19 @@ def tiny(cfg: dict) -> dict:
             if isinstance(p.get("start"), list):
                 p["start"] = p["start"][:1]
     return c
+
+
+@pytest.fixture(autouse=True)
+def forget_plugins():
+    """A shipped study's plugin registers its law in this process: forget the law and its module after
+    the test, so that the next test this worker runs sees the package as it is (a declared key of the
+    law would otherwise be a key of every config the worker resolves)."""
+    laws, modules = set(INJECTIONS.names()), set(registry._MODULES)
+    yield
+    for name in set(INJECTIONS.names()) - laws:
+        INJECTIONS.unregister(name)
+    for digest in set(registry._MODULES) - modules:
+        registry._MODULES.pop(digest)
 
 
 def _command(cfg: dict) -> str:
