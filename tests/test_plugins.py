@@ -111,8 +111,7 @@ def folder(tmp_path_factory):
 def forget_the_plugin():
     """After each test, forget the law and the module that registered it (imported once per file
     content): a later config naming the file imports it again and registers the law anew, and a test
-    of another module that the same worker runs next sees the package without it (its declared
-    observer.alpha would otherwise be a key of every config that worker resolves)."""
+    of another module that the same worker runs next sees the package as shipped."""
     yield
     INJECTIONS.unregister("power_rate")
     registry._MODULES.pop(registry.file_hash(PLUGIN), None)
@@ -161,6 +160,30 @@ def test_sweep_over_the_plugin_parameter_and_resume(folder, reference):
     pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), reference, check_exact=True)
     # the folder's config.toml names the plugin relative to the folder: read from there, the same file
     assert load(out / "config.toml")["plugins"] == [str(folder / "laws" / "my_law.py")]
+
+
+def test_a_registered_law_stays_out_of_other_configs(folder, tmp_path):
+    """Loading the plugin registers power_rate in this process; a study of another law resolves
+    without its observer.alpha (nor super_twisting's k1, k2), sets it when it names it, and a folder
+    written while every law's defaults were filled in (study.json holding them) still resumes."""
+    load(folder / "study.toml")  # registers the plugin's law
+    other = tmp_path / "smooth.toml"
+    other.write_text(STUDY.replace('injection = "power_rate"', 'injection = "smooth"')
+                     .replace('plugins = ["laws/my_law.py"]', "").replace('"observer.alpha" = [1.0, 3.0]',
+                                                                          '"observer.delta3" = [0.05, 0.1]'))
+    cfg = load(other)
+    assert "power_rate" in INJECTIONS and not {"alpha", "k1", "k2"} & set(cfg["observer"])
+    assert load(other, ["observer.injection=power_rate"])["observer"]["alpha"] == 2.0  # its own law: filled
+    assert load(other, ["observer.k1=[1.0, 2.0]"])["observer"]["k1"] == [1.0, 2.0]     # given: kept
+    out = tmp_path / "old"
+    assert main(["sweep", str(other), "--out", str(out), "--no-report"]) == 0
+    state = json.loads((out / "study.json").read_text())
+    state["config"]["observer"].update(alpha=2.0, tau=0.01)  # as an earlier version wrote it
+    (out / "study.json").write_text(json.dumps(state))
+    assert main(["sweep", str(other), "--out", str(out), "--resume", "--no-report"]) == 0
+    state["config"]["observer"]["alpha"] = 3.0  # not a default: a different study
+    (out / "study.json").write_text(json.dumps(state))
+    assert main(["sweep", str(other), "--out", str(out), "--resume", "--no-report"]) == 2
 
 
 def _multiprocess_possible() -> bool:

@@ -75,8 +75,7 @@ def tiny(cfg: dict) -> dict:
 @pytest.fixture(autouse=True)
 def forget_plugins():
     """A shipped study's plugin registers its law in this process: forget the law and its module after
-    the test, so that the next test this worker runs sees the package as it is (a declared key of the
-    law would otherwise be a key of every config the worker resolves)."""
+    the test, so that the next test this worker runs sees the package as shipped."""
     laws, modules = set(INJECTIONS.names()), set(registry._MODULES)
     yield
     for name in set(INJECTIONS.names()) - laws:

@@ -424,6 +424,8 @@ def validate(raw: dict, base: str | Path | None = None) -> dict:
         if not isinstance(src, dict):
             raise ConfigError(f"'{section}' must be a table ([{section}])")
         dst = out[section]
+        if section == "observer":
+            defaulted = [k for k in keys if k not in src]
         for k in src:
             if section and k not in keys:
                 raise ConfigError(f"unknown config key '{section}.{k}'" + _suggest(f"{section}.{k}"))
@@ -439,8 +441,38 @@ def validate(raw: dict, base: str | Path | None = None) -> dict:
     _check_cross(out)
     for check, value in names:
         check.registry()[value]  # an unregistered name: ConfigError with the registered names
+    _drop_other_laws(out["observer"], defaulted)
     _resolve_model(out["system"], base)
     return out
+
+
+def without_other_laws(cfg: dict) -> dict:
+    """A saved resolved config as `validate` resolves it now: folders written by earlier versions hold
+    the default of every registered law's parameters; those of laws other than its own, at their
+    default, are dropped (what `--resume` compares)."""
+    from smojax.dynamics.injection import declared_params
+
+    obs = cfg.get("observer")
+    if not isinstance(obs, dict) or obs.get("injection") not in INJECTIONS.registry():
+        return cfg
+    decl = declared_params()
+    at_default = [k for k, v in obs.items() if k in decl and v == _entry(decl[k])[1]]
+    out = copy.deepcopy(cfg)
+    _drop_other_laws(out["observer"], at_default)
+    return out
+
+
+def _drop_other_laws(observer: dict, defaulted) -> None:
+    """Keep the declared parameters of the law the config names (`observer.injection`), and those it
+    sets itself; the defaults of every other registered law stay out of the resolved config, so that
+    a law a plugin registered in this process does not change the config of a study that does not
+    use it (a comparison validates each variant's config with its own law)."""
+    from smojax.dynamics.injection import INJECTIONS as laws, declared_params
+
+    own = laws[observer["injection"]].params
+    for k in declared_params():
+        if k in defaulted and k not in own:
+            del observer[k]
 
 
 def _resolve_model(s: dict, base: Path | None) -> None:

@@ -141,7 +141,7 @@ def build_design(cfg: dict, gains: dict | None = None) -> Design:
                           f"{per}; `smojax design` states the conditions they must meet")
     own = {}
     for k, p in declared_params().items():  # every registered law's, so that a study may compare them
-        v = np.asarray(p.fill() if o[k] is None else o[k], float)
+        v = np.asarray(p.fill() if o.get(k) is None else o[k], float)
         if p.per_injection and v.shape != (2,):
             raise ConfigError(f"observer.{k} = {o[k]} must be two numbers {p.rule}, one per injection [w₁, w₂]")
         own[k] = v
@@ -294,7 +294,7 @@ class Experiment:
                 k: f(np.broadcast_to(c["sensor"][k], self.system.matrices()["C"].shape[:1])) for k in ("lsb", "bias")}),
             sample_period=f(c["observer"]["sample_period"]),
             key=np.asarray(sample_key(c["seed"], 0)),
-            physical={k: f(v) for k, v in self.system.physical.items()},
+            physical={k: f(v) for k, v in self.system.params.items()},
         )
 
 

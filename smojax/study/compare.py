@@ -47,7 +47,7 @@ import pandas as pd
 
 from smojax.engine import distributed
 from smojax.engine import store as results
-from smojax.config import ConfigError, set_key, validate
+from smojax.config import ConfigError, set_key, validate, without_other_laws
 from smojax.registry import check_keys
 from smojax.config.experiment import Experiment
 from smojax.dynamics.injection import INJECTIONS
@@ -190,7 +190,7 @@ def _check_folder(out: Path, cfg: dict, resume: bool, overwrite: bool) -> None:
         raise ConfigError("--resume and --overwrite contradict each other; choose one")
     marker = out / MARKER
     if resume and marker.is_file():
-        saved = json.loads(marker.read_text())["config"]
+        saved = without_other_laws(json.loads(marker.read_text())["config"])
         if json.dumps(results.jsonable(saved), sort_keys=True) != json.dumps(results.jsonable(cfg), sort_keys=True):
             raise ConfigError(f"--resume: {out} was started with a different comparison config; resume with the "
                               "same config and --set, or choose a new --out")

@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 
 from smojax.engine import distributed
 from smojax.engine import store as results
-from smojax.config import ConfigError, for_folder
+from smojax.config import ConfigError, for_folder, without_other_laws
 from smojax.study.plan import Plan, plan
 
 
@@ -131,7 +131,7 @@ def _read_study(state: Path) -> dict:
         raise results.ResultsExistError(what.format('no "config" table'))
     if not isinstance(saved["config"].get("sweep", {}), dict):
         raise results.ResultsExistError(what.format('its "config" has no [sweep] table'))
-    return saved
+    return dict(saved, config=without_other_laws(saved["config"]))
 
 
 def prepare(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype) -> tuple[Plan, dict | None]:
