@@ -308,8 +308,8 @@ def write_workload(path: Path, n: int) -> None:
              frequency=c["disturbance"]["frequency"], x0=c["plant"]["x0"], xhat0=c["observer"]["xhat0"])
     assert c["fault"]["kind"] == "sin_u" and g.injection == "smooth" and c["system"]["kind"] == "example_6_1"
     M = {k: np.asarray(v, np.float64).tolist() for k, v in M.items()}
-    M["coeffs"] = m["coeffs"]
-    M["nominal_coeffs"] = e.system.matrices()["coeffs"]
+    M["coeffs"] = m["params"]
+    M["nominal_coeffs"] = e.system.matrices()["params"]
     with jax.enable_x64(True):
         base = e.base_params()
         study = parse_study(cfg, base)

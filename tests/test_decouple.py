@@ -26,7 +26,7 @@ def test_example_61_matches_6_5_and_6_6():
     # the nonlinearity of (6.6): T f(T⁻¹z): [−0.2(z12 + z2), 0.2|z11 + z12 + z2|, 0.5 sin z2]
     s = example_61()
     z = np.array([0.3, -0.7, 1.1])
-    fb = dec.T @ np.asarray(s.nonlinearity(0.0, dec.Tinv @ z, np.zeros(1), s.matrices()["coeffs"]))
+    fb = dec.T @ np.asarray(s.nonlinearity(0.0, dec.Tinv @ z, np.zeros(1), s.matrices()["params"]))
     assert_allclose(fb, [-0.2 * (z[1] + z[2]), 0.2 * abs(z.sum()), 0.5 * np.sin(z[2])], atol=1e-12)
 
 
@@ -52,7 +52,7 @@ def test_robot_built_from_physical_parameters():
     m = example_62().matrices()
     assert_allclose(m["A"], [[0, 1, 0, 0], [-1, -0.25, 1, 0], [0, 0, 0, 1], [2, 0, -2, -1]])
     assert_allclose(m["B"], [[0], [0], [0], [1]])
-    assert_allclose(m["coeffs"]["m"] * m["coeffs"]["g"] * m["coeffs"]["l"] / m["coeffs"]["J_l"], 0.2205)
+    assert_allclose(m["params"]["m"] * m["params"]["g"] * m["params"]["l"] / m["params"]["J_l"], 0.2205)
     stiffer = example_62(k=4.0, J_m=2.0).matrices()
     assert_allclose(stiffer["A"][1], [-2, -0.25, 2, 0])
     assert_allclose(stiffer["A"][3], [2, 0, -2, -0.5])

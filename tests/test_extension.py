@@ -94,7 +94,7 @@ def test_a_law_state_is_carried_in_the_scan(registered):
     cfg = load_config(EX61, {**SHORT, "observer.injection": "test_clock", "solver.scheme": "rk4", "solver.dt": 1e-4})
     exp = Experiment(cfg)
     params = exp.base_params()
-    model = make_model(exp.system, exp.decoupled, exp.system.matrices()["coeffs"], params, scheme="rk4",
+    model = make_model(exp.system, exp.decoupled, exp.system.matrices()["params"], params, scheme="rk4",
                        fault_kind=cfg["fault"]["kind"], noise_kind="none", metrics=exp.metric_spec, t_final=1.0,
                        dtype=jnp.float64)
     state = initial_state(model, params, jnp.float64)

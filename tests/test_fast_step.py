@@ -119,7 +119,7 @@ def _semi_step_model(dt):
     e = Experiment(load_config(EX61, {}))
     base = e.base_params()
     params = dict(base, design=base["design"].astype(jnp.float64), dt=jnp.asarray(dt))
-    model = sim.make_model(e.system, e.decoupled, e.system.matrices()["coeffs"], params, scheme="semi_implicit",
+    model = sim.make_model(e.system, e.decoupled, e.system.matrices()["params"], params, scheme="semi_implicit",
                            fault_kind="sin_u", noise_kind="none", metrics=e.metric_spec, t_final=20.0,
                            dtype=jnp.float64)
     return e, params, model

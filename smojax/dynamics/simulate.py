@@ -53,8 +53,8 @@ class Model:
     coefficients from the sample's physical parameters) and the static choices."""
 
     dec: Decoupled
-    coeffs: dict          # nominal coefficients of f, used by the observer
-    plant: dict           # A B C D E and coeffs of this sample's plant
+    nominal: dict         # the plant's nominal params, the observer's model of f
+    plant: dict           # A B C D E and params of this sample's plant
     disturbance: dict     # this sample's d(t) constants (`signals.disturbance_terms`)
     held: dict | None     # semi-implicit: the held injections' gain J and directions E (`held_injection_gain`)
     system: Plant
@@ -132,7 +132,7 @@ def plant_rhs(model: Model, params, t, x, ny, buffer):
     u = model.system.input_law(t, y)
     fa = signals.fault(model.fault_kind, params["fault"], t, u)
     d = signals.disturbance(model.disturbance, t)
-    dx = (mv(pl["A"], x) + model.system.nonlinearity(t, x, u, pl["coeffs"]) + pl["E"] * fa + mv(pl["D"], d)
+    dx = (mv(pl["A"], x) + model.system.nonlinearity(t, x, u, pl["params"]) + pl["E"] * fa + mv(pl["D"], d)
           + mv(pl["B"], u))
     return dx, Stage(v=mv(model.dec.S, y), u=u, fault=fa, d=d)
 
@@ -145,7 +145,7 @@ def _plant_step(model: Model, params, state: State, t, dt):
 
 def _fbar(model: Model, t, zh, u):
     """f̄ = T f(T⁻¹ẑ, u, t) with the nominal coefficients: the observer's copy of the nonlinearity."""
-    return mv(model.dec.T, model.system.nonlinearity(t, mv(model.dec.Tinv, zh), u, model.coeffs))
+    return mv(model.dec.T, model.system.nonlinearity(t, mv(model.dec.Tinv, zh), u, model.nominal))
 
 
 def _observer_step(model: Model, des, t, zh, q, stages, dt, w=None):
@@ -338,17 +338,17 @@ def injection_directions(dec: Decoupled, dtype=None):
     return jnp.zeros((2, n), dtype).at[0, :dec.n1].set(dec.E1).at[1, dec.n1:].set(dec.E2)
 
 
-def make_model(system: Plant, dec: Decoupled, coeffs: dict, params, *, scheme: str, fault_kind: str,
+def make_model(system: Plant, dec: Decoupled, nominal: dict, params, *, scheme: str, fault_kind: str,
                noise_kind: str, metrics: MetricSpec, t_final: float, dtype, grid: StepGrid = GRIDS["uniform"],
                discretisation: str | None = None) -> Model:
-    """One sample's Model (traceable): `coeffs` are the nominal coefficients of f (the observer's).
+    """One sample's Model (traceable): `nominal` are the plant's nominal params (the observer's model of f).
     What the step needs of `params` that does not change over the run is computed here, once per
     sample, outside the time loop."""
     pl = system.build(params["physical"])  # the plant as it really is (perturbed or not)
     n = dec.T.shape[0]
     plant = {k: jnp.asarray(pl[k], dtype) for k in "ACE"}
     plant.update(B=jnp.asarray(pl["B"], dtype).reshape(n, -1), D=jnp.asarray(pl["D"], dtype).reshape(n, -1),
-                 coeffs=pl["coeffs"])
+                 params=pl["params"])
     dec_t, sch, des = dec.astype(dtype), SCHEMES[scheme], params["design"]
     sch.check_law(des.law)
     held = None
@@ -360,7 +360,7 @@ def make_model(system: Plant, dec: Decoupled, coeffs: dict, params, *, scheme: s
         held = dict(J=jnp.stack([g["J"] for g in gains]), E=gains[0]["E"])
     disc = None if discretisation is None else DISCRETISATIONS[discretisation]
     const = () if disc is None else disc.prepare(des, dec_t, params["sample_period"])
-    return Model(dec=dec_t, coeffs={k: jnp.asarray(v, dtype) for k, v in coeffs.items()}, plant=plant,
+    return Model(dec=dec_t, nominal={k: jnp.asarray(v, dtype) for k, v in nominal.items()}, plant=plant,
                  disturbance=signals.disturbance_terms(params["disturbance"]), held=held, system=system,
                  scheme=sch, fault_kind=fault_kind, noise_kind=noise_kind, metrics=metrics, t_final=t_final,
                  grid=grid, discretisation=disc, sampled_const=const)
@@ -393,11 +393,11 @@ def make_simulator(system: Plant, dec: Decoupled, *, fault_kind: str, noise_kind
     SCHEMES[scheme], signals.FAULTS[fault_kind], signals.NOISES[noise_kind]  # unknown names: errors
     IMPLEMENTATIONS[implementation]  # an unknown name: a ConfigError naming the registered ones
     disc = DISCRETISATIONS[discretisation].name if implementation == "sampled" else None
-    coeffs = system.matrices()["coeffs"]
+    nominal = system.matrices()["params"]
 
     def simulate(params):
         params = dict(params, design=params["design"].astype(dtype), dt=jnp.asarray(params["dt"], dtype))
-        model = make_model(system, dec, coeffs, params, scheme=scheme, fault_kind=fault_kind, noise_kind=noise_kind,
+        model = make_model(system, dec, nominal, params, scheme=scheme, fault_kind=fault_kind, noise_kind=noise_kind,
                            metrics=metrics, t_final=t_final, dtype=dtype, grid=grid, discretisation=disc)
         body = lambda s, k: step(s, k, params, model)  # noqa: E731
         if checkpoint:

@@ -17,8 +17,8 @@ style of python-control's `nlsys`:
   parameters (a controller knows the nominal plant only).
 * `states` and `outputs` name the signals in tables and reports; `doc` describes the plant.
 
-What the engine (`smojax.dynamics.simulate`) uses, for one sample: `build(physical)` (A…E with jnp, traced
-with the sample's parameters), `nonlinearity(t, x, u, params)`, `physical` (the nominal
+What the engine (`smojax.dynamics.simulate`) uses, for one sample: `build(params)` (A…E with jnp, traced
+with the sample's parameters), `nonlinearity(t, x, u, params)`, `params` (the nominal
 parameters), `input_law(t, y)` and `matrices()` (the nominal matrices as float64 NumPy, shapes
 checked). `check()` traces f, u and the matrices once and raises `PlantError` naming the plant
 file, the function and the fix when one of them is wrong.
@@ -156,9 +156,10 @@ class Plant:
                               f"known: {known}")
         return self.replace(params={**self.params, **{k: float(v) for k, v in overrides.items()}})
 
-    def build(self, physical: Mapping | None = None) -> dict:
-        """{"A".."E": arrays, "coeffs": the parameters} for `physical` (jnp where traced)."""
-        p = dict(self.params if physical is None else physical)
+    def build(self, params: Mapping | None = None) -> dict:
+        """{"A".."E": arrays, "params": the parameters} for `params` (default the nominal ones; jnp where
+        traced)."""
+        p = dict(self.params if params is None else params)
         out = {k: getattr(self, k) for k in MATRICES if getattr(self, k) is not None}
         if self.matrices_fn is not None:
             got = self.matrices_fn(p)
@@ -176,16 +177,12 @@ class Plant:
         if missing:
             raise PlantError(f"plant {self.name!r}: {', '.join(missing)} missing: neither given as arrays nor "
                              f"returned by {where(self.matrices_fn)}")
-        out["coeffs"] = p
+        out["params"] = p
         return out
 
     def nonlinearity(self, t, x, u, params):
         """f(t, x, u, params) of (2.1): the plant's own f, or zero where it has none."""
         return (self.f or _zero_f)(t, x, u, params)
-
-    @property
-    def physical(self) -> dict:
-        return self.params
 
     @property
     def state_names(self) -> tuple:
@@ -203,10 +200,10 @@ class Plant:
         """Whether the plant gives its own u (the config's [input] law is then not used)."""
         return self.u is not None and not isinstance(self.u, InputLaw)
 
-    def matrices(self, physical: Mapping | None = None) -> dict:
-        """Nominal (or given) matrices as float64 NumPy arrays, shapes checked; "coeffs": the parameters."""
+    def matrices(self, params: Mapping | None = None) -> dict:
+        """Nominal (or given) matrices as float64 NumPy arrays, shapes checked; "params": the parameters."""
         try:
-            m = self.build(physical)
+            m = self.build(params)
             out = {k: np.atleast_2d(np.asarray(m[k], dtype=np.float64)) for k in "ABCD"}
             out["E"] = np.asarray(m["E"], dtype=np.float64).reshape(-1)
         except PlantError:
@@ -214,7 +211,7 @@ class Plant:
         except Exception as exc:  # noqa: BLE001  (user code: say where)
             raise PlantError(f"plant {self.name!r}{self._from()}: the matrices could not be built "
                              f"({type(exc).__name__}: {exc}); fix {where(self.matrices_fn) if self.matrices_fn else 'A…E'}") from None
-        out["coeffs"] = {k: float(v) for k, v in m["coeffs"].items()}
+        out["params"] = {k: float(v) for k, v in m["params"].items()}
         _check_shapes(out, self)
         return out
 
@@ -241,7 +238,7 @@ class Plant:
         params = {k: jnp.asarray(v, jnp.float64) for k, v in self.params.items()}
         if self.matrices_fn is not None:
             self._trace("matrices", self.matrices_fn, lambda pp: {k: v for k, v in self.build(pp).items()
-                                                                   if k != "coeffs"}, (params,), None)
+                                                                   if k != "params"}, (params,), None)
         t = jnp.asarray(0.0)  # every argument traced, as in the engine
         if self.f is not None:
             self._trace("f(t, x, u, params)", self.f, lambda pp, t, x, u: self.f(t, x, u, pp),
@@ -291,7 +288,7 @@ class Plant:
         return dict(name=self.name, doc=self.doc, source=self.source,
                     states=list(self.states) or [f"x{i + 1}" for i in range(n)],
                     outputs=list(self.outputs) or [f"y{i + 1}" for i in range(p)],
-                    params=dict(m["coeffs"]), nonlinear=self.f is not None, own_input=self.own_input)
+                    params=dict(m["params"]), nonlinear=self.f is not None, own_input=self.own_input)
 
 
 def __getattr__(name):

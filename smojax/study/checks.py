@@ -214,14 +214,14 @@ def _jacobian_fn(f):
     """jit(vmap(jacfwd(f̄))) for one nonlinearity, compiled once per shape and reused."""
     import jax
 
-    def fbar(z, u, t, T, Tinv, coeffs):
-        return T @ f(t, Tinv @ z, u, coeffs)
+    def fbar(z, u, t, T, Tinv, params):
+        return T @ f(t, Tinv @ z, u, params)
 
     return jax.jit(jax.vmap(jax.jacfwd(fbar), in_axes=(0, 0, 0, None, None, None)))
 
 
-def _fbar_jacobians(f, T, Tinv, coeffs, Z, U, t):
-    return _jacobian_fn(f)(Z, U, t, T, Tinv, coeffs)
+def _fbar_jacobians(f, T, Tinv, params, Z, U, t):
+    return _jacobian_fn(f)(Z, U, t, T, Tinv, params)
 
 
 def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, seed: int = 0,
@@ -239,9 +239,9 @@ def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, 
     Z = rng.uniform(-box, box, (samples, n))
     U = rng.uniform(-box, box, (samples, nu))
     t = rng.uniform(0.0, t_final, samples)
-    coeffs = {k: jnp.asarray(v) for k, v in m["coeffs"].items()}
+    params = {k: jnp.asarray(v) for k, v in m["params"].items()}
     J = np.asarray(_fbar_jacobians(system.nonlinearity, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
-                                   coeffs, Z, U, t))  # (samples, n, n)
+                                   params, Z, U, t))  # (samples, n, n)
     n1 = dec.n1
     g3 = float(np.max(np.linalg.norm(J[:, :n1, :], ord=2, axis=(1, 2))))
     g4 = float(np.max(np.linalg.norm(J[:, n1:, :], ord=2, axis=(1, 2))))
