@@ -183,9 +183,10 @@ def test_custom_baseline_holds():
     ({"observer.L1": [[6], [-8]]}, "(4.6) A01 stable", "3+4j"),
     ({"observer.F1": [[-1]]}, "Assumption 4.4, subsystem 1", "F C̄Ē = -15 ≤ 0"),
     ({"observer.F2": [[7]]}, "Assumption 4.4, subsystem 2", "F C̄Ē = -98 ≤ 0"),
-    # with one disturbance an unmatched disturbance means Ē2 = 0, a structural failure named as such
-    ({"system.E": [5, 15, 0], "observer.F2": [[0]]}, "Ē2 ≠ 0: the fault reaches the disturbance subsystem",
-     "the fault does not reach the disturbance subsystem"),
+    # with one disturbance an unmatched disturbance means Ē2 = 0, a structural failure named as such,
+    # for the paper's T; the search of the decouplings (the default "auto") finds one with Ē2 ≠ 0
+    ({"system.E": [5, 15, 0], "observer.F2": [[0]], "system.decoupling": "paper"},
+     "Ē2 ≠ 0: the fault reaches the disturbance subsystem", "Another decoupling passes"),
 ])
 def test_blocking_check_fails(over, name, words):
     r = check_design(custom(**over))

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from smojax.config import ConfigError
-from smojax.model.decoupling import Decoupled, decouple
+from smojax.model.decoupling import Decoupled, FamilySearch, decouple, search
 from smojax.dynamics.injection import INJECTIONS, declared_params
 from smojax.dynamics.observer import Design, check_shapes
 from smojax.model.plants import PLANTS
@@ -159,9 +159,17 @@ class Experiment:
         return build_system(self.cfg)
 
     @cached_property
+    def family(self) -> FamilySearch:
+        """The search of the family of decouplings (`decoupling.search`), the config's T, S among them."""
+        s = self.cfg["system"]
+        given = None if s["T"] is None else (s["T"], s["S"])
+        return search(self.system, disturbance=self.cfg["disturbance"]["amplitude"], given=given)
+
+    @cached_property
     def decoupled(self) -> Decoupled:
         s = self.cfg["system"]
-        return decouple(self.system, method=s["decoupling"], T=s["T"], S=s["S"])
+        return decouple(self.system, method=s["decoupling"], T=s["T"], S=s["S"],
+                        family=self.family if s["decoupling"] == "auto" and s["T"] is None else None)
 
     @property
     def synthesizes(self) -> bool:

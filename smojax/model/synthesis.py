@@ -406,11 +406,21 @@ def propose_subsystem(i: int, A, C, E, poles=None, alpha: float | None = None):
         try:
             L, pair = synthesize(A, C, e, alpha=a)
         except AssumptionError as exc:
-            raise AssumptionError(f"subsystem {i}, decay rate α = {a:.4g} 1/s: {exc}; lower design.alpha "
-                                  f"or give design.poles{i}") from None
+            raise AssumptionError(f"subsystem {i}, decay rate α = {a:.4g} 1/s: {exc}; {_advice(z, a, i)}") from None
         how = f"L{i}, P{i}, F{i} from the joint LMI (4.7)–(4.8) with decay rate α = {a:.4g} 1/s{note}"
     pair = _normalise(L, pair, A - L @ C, C, e, pair.method)
     return L, pair, how + f", scaled to ‖F{i}‖ = 1"
+
+
+def _advice(zeros, alpha: float, i: int) -> str:
+    """What can help when the joint LMI fails: a lower α only where every invariant zero is stable
+    (output injection does not move the zeros, so no α, poles or L help a zero with Re s ≥ 0)."""
+    bad = zeros[zeros.real >= 0] if zeros.size else zeros
+    if bad.size:
+        return (f"the invariant zero(s) {_fmt(bad)} of (Ā{i}{i}, Ē{i}, C̄{i}{i}) are not stable, and no α, "
+                f"design.poles{i} or L moves them (output injection leaves invariant zeros in place): only "
+                "other outputs can (see the sensor advice of `smojax design`)")
+    return f"lower design.alpha (below the slowest invariant zero's decay rate) or give design.poles{i}"
 
 
 def propose(dec, poles1=None, poles2=None, alpha: float | None = None, keep: dict | None = None) -> Proposal:

@@ -33,9 +33,45 @@ def proposal_lines(prop: dict) -> list[str]:
     return out + [""]
 
 
+def search_lines(fs: dict) -> list[str]:
+    """The search of the family of decouplings: each construction tried, how it fared, the choice."""
+    out = [f"Decoupling search (Section 3): every decoupling is z2 = z2⁰ + K·v1 with K of {fs['free_parameters']} "
+           "free number(s); subsystem 1 is the same for all of them up to output injection"]
+    for m in fs["members"]:
+        if m["error"]:
+            out.append(f"  {m['label']:<12} not built: {m['error']}")
+            continue
+        bad = [c for c in m["conditions"] if not c["holds"]]
+        state = "passes" if not bad else "fails " + "; ".join(f"{c['name']}: {c['detail']}" for c in bad)
+        out.append(f"  {m['label']:<12} cond(T) = {num(m['cond_T'], 3)}: {state}")
+        if m["label"] == "searched" and m["T"] is not None:
+            out.append(f"               T = {mat(m['T'])}   S = {mat(m['S'])}")
+    out.append(f"  chosen: {fs['chosen']}: {fs['why']}" if fs["chosen"] else f"  verdict: {fs['verdict']}")
+    return out + [""]
+
+
+def sensor_lines(sets: list) -> list[str]:
+    """The output sets tried where no decoupling works, those that make the plant admissible first."""
+    good = [x for x in sets if x["ok"]]
+    out = [f"Sensor advice: {len(sets)} output set(s) tried (a measured state replacing an output or added, and "
+           "[design] candidate_outputs), keeping n > p > q"]
+    if good:
+        out += [f"  admissible with: {x['label']} → y = [{', '.join(x['outputs'])}] ({x['why']})" for x in good]
+    else:
+        out.append("  none of them makes the plant admissible: no set of measured states does"
+                   + ("" if any("(candidate)" in x["label"] for x in sets) else
+                      "; [design] candidate_outputs = [[…]] tries combinations a sensor could measure"))
+    out += [f"  rejected: {x['label']}: {x['why']}" for x in sets if not x["ok"]]
+    return out + [""]
+
+
 def render(r) -> str:
     """The text `smojax design` prints for the DesignReport `r`."""
     out = [f"smojax design: {r.name} ({r.system})", ""]
+    if getattr(r, "search", None):
+        out += search_lines(r.search)
+    if getattr(r, "sensors", None):
+        out += sensor_lines(r.sensors)
     d = r.decoupling
     if d:
         out.append(f"Decoupling (Section 3), method {d['method']!r}")

@@ -42,6 +42,7 @@ import numpy as np
 
 from smojax.model import synthesis
 from smojax.model.decoupling import Decoupled, check_assumption_2_1
+from smojax.model.sensor_sets import sensor_sets
 from smojax.config.experiment import Experiment
 from smojax.dynamics.observer import Design
 from smojax.engine.store import jsonable
@@ -100,6 +101,8 @@ class DesignReport:
     stability: dict
     checks: list
     proposal: dict = field(default_factory=dict)  # the synthesized gains, where the config leaves them out
+    search: dict = field(default_factory=dict)    # the search of the family of decouplings (`decoupling.search`)
+    sensors: list = field(default_factory=list)   # output sets tried where no decoupling works (`sensor_sets`)
 
     @property
     def failures(self) -> list:
@@ -521,7 +524,16 @@ def section_3_checks(dec: Decoupled | None = None, error: AssumptionError | None
     return [Check("Section 3: decoupling", FAILS, True, msg)]
 
 
-def fault_path_checks(dec: Decoupled) -> list[Check]:
+def _elsewhere(family) -> str:
+    """Where this decoupling fails a condition that another member meets: which one, to use instead."""
+    if family is None or family.member is None or family.member.label == "given":
+        return ""
+    mb = family.member
+    return (f". Another decoupling passes: system.decoupling = \"auto\" (the default) chooses the {mb.label} "
+            f"member T = {mat(mb.T)}, S = {mat(mb.S)}")
+
+
+def fault_path_checks(dec: Decoupled, family=None) -> list[Check]:
     """What the scheme needs of the fault's path after the decoupling, in the plant's terms:
 
     * Ē2 ≠ 0: the fault must reach the disturbance subsystem (3.10). There the second observer
@@ -541,8 +553,9 @@ def fault_path_checks(dec: Decoupled) -> list[Check]:
                          "the fault does not reach the disturbance subsystem: Ē2 = 0, i.e. the fault direction E "
                          "has no component along the measured disturbance channel CD (z2 = MCx, (3.10)); the "
                          "second observer (4.3) then has nothing to inject (F2 must be 0 by (4.8)) and the "
-                         "disturbance cannot be matched to the fault (Assumption 4.6). The scheme needs a fault "
-                         "that also acts on the states the disturbance drives, as seen by the outputs"))
+                         "disturbance cannot be matched to the fault (Assumption 4.6)" + (_elsewhere(family) or
+                         ". The scheme needs a fault that also acts on the states the disturbance drives, as seen by "
+                         "the outputs")))
     if np.linalg.norm(ce) > tol:
         out.append(Check(RELATIVE_DEGREE_1, HOLDS, True, f"C̄11Ē1 = {mat(ce)}"))
     else:
@@ -794,6 +807,12 @@ def check_design(cfg: dict) -> DesignReport:
     if any(c.status == FAILS for c in checks if c.name in ("Section 2: n > p > q", "Assumption 2.1")):
         checks += not_checked(LATER_CHECKS, "needs Section 2 and Assumption 2.1")
         return report
+    family = exp.family
+    report.search = family.as_dict()
+    if family.member is None:
+        d = system.describe()
+        report.sensors = [x.as_dict() for x in sensor_sets(system.matrices(), d["states"], d["outputs"],
+                                                            dz.get("candidate_outputs"), cfg["disturbance"]["amplitude"])]
     try:
         dec = exp.decoupled
     except AssumptionError as exc:
@@ -805,7 +824,7 @@ def check_design(cfg: dict) -> DesignReport:
         return report
     checks += section_3_checks(dec)
     report.decoupling = decoupling_table(dec)
-    checks += fault_path_checks(dec)
+    checks += fault_path_checks(dec, family)
     if exp.synthesizes:
         failed = [c.name for c in checks if c.status == FAILS and c.blocking]
         if failed:
