@@ -14,9 +14,6 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from smojax.registry import ConfigError
-from smojax.engine.store import ResultsExistError, ResultsWriteError
-
 
 def _out(args, cfg) -> Path:
     return Path(args.out) if args.out else Path("results") / cfg["name"]
@@ -128,8 +125,7 @@ def cmd_sweep(args) -> int:
         if not args.distributed:
             raise
         # Exit at once: JAX's shutdown barrier would wait for a dead peer, then abort.
-        distributed.abort(exc, hint=hint, user_errors=(ConfigError, ResultsExistError, ResultsWriteError,
-                                                       ValueError, FileNotFoundError))
+        distributed.abort(exc, hint=hint, user_errors=user_errors())
     distributed.shutdown()
     return 0
 
@@ -212,6 +208,8 @@ def cmd_tune(args) -> int:
 def cmd_report(args) -> int:
     from smojax.report.folder import read_folder
 
+    from smojax.registry import ConfigError
+
     read_folder(args.dir)  # not a results folder: refused before anything is imported or drawn
     if args.chatter_limit is not None and not args.chatter_limit > 0:
         raise ConfigError(f"--chatter-limit {args.chatter_limit}: must be a number > 0 (chatter_tv per second)")
@@ -228,10 +226,13 @@ def _where(args, out: Path) -> str:
 
 
 def _report(args):
-    """What a command draws into its results folder before it is final: the report, unless --no-report."""
+    """What a command draws into its results folder before it is final: the report, unless --no-report
+    (then matplotlib is not imported)."""
+    if args.no_report:
+        return None
     from smojax.report.dispatch import make_report
 
-    return None if args.no_report else make_report
+    return make_report
 
 
 def _admissible(cfg, force: bool) -> None:
@@ -322,11 +323,20 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def user_errors() -> tuple[type[Exception], ...]:
+    """The errors that are the user's to fix: one line `error: …`, exit code 2. Imported after the
+    arguments are parsed, so that --help and --version import nothing of smojax but this module."""
+    from smojax.registry import ConfigError
+    from smojax.engine.store import ResultsExistError, ResultsWriteError
+
+    return ConfigError, ResultsExistError, ResultsWriteError, ValueError, FileNotFoundError
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, ResultsExistError, ResultsWriteError, ValueError, FileNotFoundError) as exc:
+    except user_errors() as exc:
         # ValueError covers the paper's assumptions (system.AssumptionError)
         print(f"error: {exc}", file=sys.stderr)
         return 2

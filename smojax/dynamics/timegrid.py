@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import brentq
 
 from smojax.registry import ConfigError, Registry
 
@@ -109,6 +108,8 @@ def graded_widths(period: float, first: float, n: int) -> np.ndarray:
                           "solver.dt or fewer solver.graded_steps, or the uniform grid")
     if math.isclose(first * n, period) or n == 1:
         return np.full(n, period / n)
+    from scipy.optimize import brentq  # here: 0.3–1 s to import, for the graded grid alone
+
     f = lambda r: first * (r**n - 1) / (r - 1) - period  # noqa: E731
     r = brentq(f, 1 + 1e-12, (period / first) ** (1 / (n - 1)) + 1)
     w = first * r ** np.arange(n)

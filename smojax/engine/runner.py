@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 from smojax.engine import distributed
+from smojax.engine.programs import compile_program
 from smojax.numerics.soa import BATCHINGS, Batching
 
 
@@ -89,10 +90,13 @@ class ChunkRunner:
     shared:   one sample's full params dict (`Experiment.base_params()`), cast to `dtype`.
     batching: how one sample's function is batched: a name of `soa.BATCHINGS` (`solver.batching`;
               "vmap", the reference, or "soa", the faster rewriting) or a `soa.Batching`.
+    key:      what determines `simulate` and `sample` (the study's resolved config and their static
+              arguments), under which the program is kept across runs (`programs.compile_program`);
+              None: traced and lowered on every compile.
     """
 
     def __init__(self, simulate: Callable, sample: Callable, shared: dict, batch: int, devices=None,
-                 dtype=np.float64, batching: str | Batching = "vmap"):
+                 dtype=np.float64, batching: str | Batching = "vmap", key=None):
         self.devices = list(devices if devices is not None else jax.devices())
         # A float32 study is traced with x64 off, so that every default dtype inside the simulation
         # (zeros, PRNG draws, Python scalars) is 32-bit too; its sample index is then int32.
@@ -112,8 +116,8 @@ class ChunkRunner:
             cols, params = sample(i, s)
             return simulate(params)[0], cols
 
-        self._fn = jax.jit(lambda i, s, one: self.batching.vmap(per_sample, (0, None), one)(i, s),
-                           in_shardings=(self.sharded, self.replicated, self.replicated), out_shardings=self.sharded)
+        self._fn = lambda i, s, one: self.batching.vmap(per_sample, (0, None), one)(i, s)
+        self.key = None if key is None else dict(program="chunk", of=key, batching=self.batching.name)
         self._compiled = None
         self.compile_seconds = None
 
@@ -121,8 +125,14 @@ class ChunkRunner:
         """Lower and compile once (seconds); every later chunk reuses the executable."""
         t0 = time.perf_counter()
         idx = jax.ShapeDtypeStruct((self.batch,), self.index_dtype, sharding=self.sharded)
+        shardings = dict(in_shardings=(self.sharded, self.replicated, self.replicated), out_shardings=self.sharded)
         with jax.enable_x64(self.x64):
-            self._compiled = _compile(self._fn.lower(idx, self._shared, self._one), self.devices)
+            args = (idx, self._shared, self._one)
+            if self.key is None:  # the caller did not say what determines the program: traced every time
+                self._compiled = _compile(jax.jit(self._fn, **shardings).lower(*args), self.devices)
+            else:
+                self._compiled = compile_program(self._fn, args, key=self.key, devices=self.devices,
+                                                 compile=lambda lowered: _compile(lowered, self.devices), **shardings)
         self.compile_seconds = time.perf_counter() - t0
         return self.compile_seconds
 

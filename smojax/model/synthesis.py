@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal
 
 from smojax.model.system import AssumptionError, is_observable, observability_matrix
 
@@ -96,6 +95,8 @@ def place(A, C, poles, seed: int = 0, tol: float = 1e-6) -> np.ndarray:
     else:
         _, counts = np.unique(np.round(poles, 8), return_counts=True)
         if counts.max() <= np.linalg.matrix_rank(C):
+            import scipy.signal  # here: 0.5–2 s to import, for the multi-output case alone
+
             try:
                 L = scipy.signal.place_poles(A.T, C.T, poles).gain_matrix.T
             except ValueError:

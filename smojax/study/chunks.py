@@ -20,7 +20,8 @@ class Engine:
         jdt = jnp.float64 if p.dtype == "float64" else jnp.float32
         sim = p.exp.simulator(n_steps=p.n_steps, dtype=jdt, max_delay=p.max_delay)
         self.runner = ChunkRunner(sim, p.study.sample, p.exp.base_params(), batch=p.chunk_size,
-                                  devices=devices, dtype=np.dtype(p.dtype), batching=p.cfg["solver"]["batching"])
+                                  devices=devices, dtype=np.dtype(p.dtype), batching=p.cfg["solver"]["batching"],
+                                  key=dict(cfg=p.cfg, n_steps=p.n_steps, dtype=p.dtype, max_delay=p.max_delay))
 
     def submit(self, c: int):
         samples = self.plan.chunk_samples(c)

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from smojax.engine import store as results
+from smojax.engine.programs import compile_program
 from smojax.numerics import float64
 from smojax.config.experiment import Experiment
 from smojax.dynamics.metrics import NAMES
@@ -49,10 +50,11 @@ def simulate_run(exp: Experiment):
     R = exp.record_every()
     n_steps = exp.n_steps
     with float64():
-        sim = jax.jit(exp.simulator(n_steps=(n_steps // R) * R, record_every=R))
+        n = (n_steps // R) * R
+        sim = exp.simulator(n_steps=n, record_every=R)
         params = exp.base_params()
         t0 = time.perf_counter()
-        compiled = sim.lower(params).compile()
+        compiled = compile_program(sim, (params,), key=dict(program="run", cfg=exp.cfg, n_steps=n, record_every=R))
         t1 = time.perf_counter()
         m, tr = compiled(params)
         jax.block_until_ready(m)
