@@ -182,7 +182,7 @@ def test_two_processes_give_the_single_process_table(study, reference):
     assert sorted({dev["process"] for dev in meta["device_info"]}) == [0, 1]
     assert len(meta["devices"]) == len(meta["device_info"]) >= 2
     # only process 0 wrote: one file per chunk, no leftovers of concurrent writers
-    assert not [f for f in out.rglob(".*") if f.is_file() and f.name != ".smojax.json"]  # but the marker
+    assert not [f for f in out.rglob(".*") if f.is_file() and f.name not in (".smojax.json", ".smojax-files.jsonl")]
 
 
 def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):

@@ -114,7 +114,12 @@ def test_run_overwrite_keeps_the_users_files_in_a_results_folder(tmp_path):
     assert {"config.toml", "meta.json", "metrics.json", "trace.parquet"} <= set(marker["files"])
     (out / "notes.txt").write_text("mine")
     first = json.loads((out / "metrics.json").read_text())
-    (out / "metrics.json").write_text("stale")  # a result of ours: the overwrite replaces it
+    (out / "trace.parquet").unlink()  # one of ours gone: nothing to delete
+    (out / "metrics.json").write_text("edited")  # one of ours changed since: it may be the user's now
+    with pytest.raises(results.ResultsExistError, match="metrics.json changed since smojax wrote it"):
+        run(cfg, out, overwrite=True)
+    assert (out / "metrics.json").read_text() == "edited" and (out / "config.toml").is_file()
+    (out / "metrics.json").unlink()
     run(cfg, out, overwrite=True)
     assert (out / "notes.txt").read_text() == "mine" and json.loads((out / "metrics.json").read_text()) == first
     assert "notes.txt" not in json.loads((out / results.MARKER).read_text())["files"]
@@ -151,17 +156,21 @@ def test_sweep_overwrite_refuses_a_user_folder_with_a_config(study_file, tmp_pat
     assert same_files(v) == before
 
 
-def test_legacy_results_folder_deletes_only_known_names(tmp_path):
-    """A folder written before the marker (as results/ ships them) is recognised by its meta.json
-    and --overwrite deletes only the names smojax writes."""
+def test_legacy_results_folder_is_never_deleted_from(tmp_path):
+    """A folder written before the ledger (a smojax meta.json, or a format-1 marker) records no sizes
+    or hashes: --overwrite deletes nothing in it and says what to do."""
     old = tmp_path / "old"
     old.mkdir()
     (old / "meta.json").write_text(json.dumps({"smojax": "0.1", "kind": "run"}))
     for f in ("config.toml", "report.md", "fault.png", "state_x1.png"):
         (old / f).write_text("x")
-    (old / "thesis.txt").write_text("mine")
-    assert results.remove_results(old) == ["thesis.txt"]
-    assert sorted(p.name for p in old.iterdir()) == ["thesis.txt"]
+    before = same_files(old)
+    with pytest.raises(results.ResultsExistError, match="did not record its files' sizes and hashes"):
+        results.remove_results(old)
+    (old / results.MARKER).write_text(json.dumps({"format": 1, "kind": "run", "files": ["config.toml"]}))
+    with pytest.raises(results.ResultsExistError, match="did not record"):
+        results.check_target(old, overwrite=True)
+    assert same_files(old) == before | {results.MARKER: (old / results.MARKER).read_bytes()}
 
 
 def test_sweep_overwrite_computes_apart_and_ctrl_c_keeps_the_old_study(study_file, finished, tmp_path):
@@ -306,7 +315,9 @@ def test_kill_during_the_final_samples_write_then_resume_loses_nothing(study_fil
     out = tmp_path / "s"
     shutil.copytree(finished.out, out)
     data = (out / "samples.parquet").read_bytes()
-    (out / f".samples.parquet.x1y2{results.TMP_SUFFIX}").write_bytes(data[:100])
+    tmp = out / f".samples.parquet.x1y2z3w4{results.TMP_SUFFIX}"
+    results._record(tmp, out, tmp=True)  # as the atomic write does before it starts
+    tmp.write_bytes(data[:100])
     (out / "samples.parquet").write_bytes(data[:100])
     err = io.StringIO()
     res = run_sweep(load(study_file), out, resume=True, stream=err)
@@ -370,7 +381,7 @@ def test_size_and_seed_limits(study_file, tmp_path, capsys, sets, message):
 def test_design_out_never_overwrites_other_files(finished, tmp_path, capsys):
     own = tmp_path / "notes.json"
     own.write_text("not json at all")
-    for target, message in ((own, "not a design report"), (finished.out / "meta.json", "a file of the results folder")):
+    for target, message in ((own, "not a design report"), (finished.out / "meta.json", "inside the results folder")):
         before = target.read_bytes()
         assert main(["design", EX61, "--out", str(target)]) == 2
         err = capsys.readouterr().err

@@ -1,11 +1,12 @@
 """Results folders (the README's "Results folders"): atomic writes, never a silent overwrite."""
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
 import re
-import shutil
+import stat
 import tempfile
 from pathlib import Path
 
@@ -24,33 +25,30 @@ class ResultsWriteError(PermissionError):
 
 # ---------------------------------------------------------------- the marker of a results folder
 #
-# Every folder smojax writes holds MARKER: {"format": FORMAT, "kind": "run" | "sweep", "files": [the
-# paths, relative to the folder, that smojax wrote], "patterns": [globs of files it writes many of]}.
-# It is how a folder is recognised as a results folder, and --overwrite deletes what it lists, nothing
-# else. Folders written before the marker existed (results/ ships some) are recognised by a meta.json
-# with the keys "smojax" and "kind"; for those, LEGACY_FILES and LEGACY_PATTERNS (the names smojax
-# has always written) stand in for the list.
+# Every folder smojax writes holds MARKER: {"format": FORMAT, "kind": "run" | "sweep" | "compare" |
+# "tune", "files": [the names, relative to the folder, smojax writes there]}, and LEDGER: one JSON line
+# {"path", "size", "sha256"} per file smojax wrote there (the last line of a path counts), appended by
+# every write of this module (`_atomic`) and by `claim`. The marker is how a folder is recognised as
+# a results folder; --overwrite deletes only files the ledger records, at their recorded size and
+# hash, inside the folder after symlinks (`removal_plan`). A folder from elsewhere is untrusted:
+# anything else its marker or ledger says is refused, before anything is deleted. Folders written
+# before the ledger (format 1, or a smojax meta.json without a marker) record no hashes: they are
+# recognised, reported, resumed, but never deleted from.
 
 MARKER = ".smojax.json"
-FORMAT = 1
+LEDGER = ".smojax-files.jsonl"
+FORMAT = 2
+KINDS = ("run", "sweep", "compare", "tune")
 TMP_SUFFIX = ".tmp"  # of an atomic write in progress (a kill -9 can leave one)
+TMP_RE = re.compile(r"\..+\.[A-Za-z0-9_]{8}" + re.escape(TMP_SUFFIX))  # mkstemp's names in `_atomic`
 # a study's chunk files (`chunk_path`): chunks/chunk_00000.parquet, …; the convergence check's reruns
 # (`convergence_chunk_path`, smojax.study.sweep_convergence): convergence/dt2_chunk_00000.parquet, …
 CHUNKS = "chunks"
 CHUNK_NAME = "chunk_{:05d}.parquet"
 CHUNK_RE = re.compile(r"chunk_(\d{5,})\.parquet")
-CHUNK_PATTERN = CHUNKS + "/chunk_[0-9][0-9][0-9][0-9][0-9]*.parquet"
 CONVERGENCE_CHUNKS = "convergence"
 CONVERGENCE_CHUNK_NAME = "dt{factor}_chunk_{c:05d}.parquet"
-CONVERGENCE_PATTERNS = (CONVERGENCE_CHUNKS + "/dt[0-9]*_chunk_[0-9]*.parquet", CONVERGENCE_CHUNKS + "/.*" + TMP_SUFFIX)
-PATTERNS = {"run": ("." + "*" + TMP_SUFFIX,), "sweep": (CHUNK_PATTERN, CHUNKS + "/.*" + TMP_SUFFIX, ".*" + TMP_SUFFIX,
-                                                         *CONVERGENCE_PATTERNS)}
-LEGACY_FILES = ("config.toml", "meta.json", "metrics.json", "trace.parquet", "study.json", "samples.parquet",
-                "summary.csv", "best_settings.csv", "report.md", "report.html", "fault.png", "fault_error.png",
-                "sigma1.png", "heatmap_rms_error.png", "heatmap_chatter_tv.png", "diverged_fraction.png",
-                "error_vs_delta3.png", "tradeoff.png", "rms_error_histogram.png")
-LEGACY_PATTERNS = ("laws_*.png", "best_laws.csv", "state_x[0-9]*.png", "state_error_x[0-9]*.png", "heatmap_*.png",
-                   CHUNKS + "/chunk_[0-9]*.parquet")
+SUBFOLDERS = (CHUNKS, CONVERGENCE_CHUNKS)  # the folders smojax makes inside a results folder
 
 
 def chunk_dir(out: Path) -> Path:
@@ -82,107 +80,222 @@ def convergence_chunk_path(out: Path, factor: int, c: int) -> Path:
 
 
 def read_marker(folder: Path) -> dict | None:
-    """The marker of `folder`, or None when it has none. A marker of a newer format is refused."""
+    """The marker of `folder`, or None when it has none. A marker of a newer format, or one that is
+    not a smojax marker, is refused."""
     f = Path(folder) / MARKER
     if not f.is_file():
         return None
     try:
         m = json.loads(f.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError, OSError):
-        raise ResultsExistError(f"{f} is damaged (not JSON); smojax does not know which files in {folder} "
-                                "are its own: choose another --out") from None
-    if not isinstance(m, dict) or not isinstance(m.get("files", []), list):
-        raise ResultsExistError(f"{f} is not a smojax marker; choose another --out")
+        raise ResultsExistError(f"{f} is damaged (not JSON); smojax cannot tell which files in {folder} are "
+                                "its own. Inspect the folder, then move it away or delete it yourself") from None
+    if not isinstance(m, dict) or not isinstance(m.get("files", []), list) or not isinstance(m.get("kind"), str):
+        raise ResultsExistError(f"{f} is not a smojax marker (it needs a kind and a list of files). Inspect the "
+                                "folder, then move it away or delete it yourself")
     if not isinstance(m.get("format"), int) or m["format"] > FORMAT:
         raise ResultsExistError(f"{folder} was written by a newer smojax (results format {m.get('format')!r}, "
-                                f"this one reads {FORMAT}); use that version, or choose another --out")
+                                f"this one reads {FORMAT}); use that version")
     return m
 
 
 def legacy_kind(folder: Path) -> str | None:
-    """"run" | "sweep" for a results folder written before the marker (a meta.json naming smojax and
-    the kind), else None."""
+    """The kind of a results folder written before the marker (a meta.json naming smojax and the
+    kind), else None."""
     try:
         meta = json.loads((Path(folder) / "meta.json").read_text())
     except (OSError, ValueError):
         return None
-    if isinstance(meta, dict) and "smojax" in meta and meta.get("kind") in ("run", "sweep", "compare", "tune"):
+    if isinstance(meta, dict) and "smojax" in meta and meta.get("kind") in KINDS:
         return meta["kind"]
     return None
 
 
 def folder_kind(folder: Path) -> str | None:
-    """"run" | "sweep" when `folder` is a smojax results folder (marker, else legacy meta.json), else None."""
+    """The kind of `folder` when it is a smojax results folder (marker, else legacy meta.json), else None."""
     m = read_marker(folder)
     return m.get("kind") if m is not None else legacy_kind(folder)
 
 
+def _name(folder: Path, name) -> str:
+    """`name` when it is a plain relative path inside `folder` (no `..`, not absolute); else refused."""
+    plain = (isinstance(name, str) and name and "\0" not in name and not Path(name).is_absolute()
+             and Path(name).as_posix() == name and not {"..", "."} & set(Path(name).parts))
+    if not plain:
+        raise ResultsExistError(f"{Path(folder) / MARKER} or its {LEDGER} lists {name!r}, which is not a plain "
+                                "path inside the folder: smojax did not write that. Nothing was deleted; inspect "
+                                "the folder, then move it away or delete it yourself")
+    return name
+
+
+def _record(path: Path, root: Path, tmp: bool = False) -> None:
+    """Append `path`'s size and SHA-256 (or, with `tmp`, the intent to write it: a temporary file) to
+    the ledger of the results folder `root`."""
+    rel = Path(path).relative_to(root).as_posix()
+    line = ({"path": rel, "tmp": True} if tmp else
+            {"path": rel, "size": os.path.getsize(path), "sha256": _sha256(path)})
+    with open(Path(root) / LEDGER, "a") as fh:
+        fh.write(json.dumps(line) + "\n")
+
+
+def _results_root(path: Path) -> Path | None:
+    """The results folder that `path` is written into (its folder, or one of SUBFOLDERS of one), when
+    that folder has a marker."""
+    d = Path(path).parent
+    if (d / MARKER).is_file():
+        return d
+    if d.name in SUBFOLDERS and (d.parent / MARKER).is_file():
+        return d.parent
+    return None
+
+
 def claim(folder: Path, kind: str, names=()) -> None:
-    """Record in the marker of `folder` that smojax wrote `names` (paths relative to it) there."""
+    """Record in the marker of `folder` that smojax writes `names` (paths relative to it) there, and
+    in its ledger the size and hash of those of them that exist now."""
     folder = Path(folder)
-    m = read_marker(folder)
-    if m is None:
-        m = {"format": FORMAT, "kind": kind, "files": [], "patterns": []}
-        if legacy_kind(folder) is not None:  # a folder from before the marker: what it already holds is ours
-            m["files"] = [str(f.relative_to(folder)) for f in owned_files(folder)
-                          if not any(f.match(pat) for pat in PATTERNS.get(kind, ()))]
-    files = set(m.get("files", [])) | {str(n) for n in names}
-    new = dict(format=FORMAT, kind=m.get("kind", kind), files=sorted(files),
-               patterns=sorted(set(m.get("patterns", [])) | set(PATTERNS.get(kind, ()))))
+    m = read_marker(folder) or {}
+    names = [_name(folder, str(n)) for n in names if str(n) not in (MARKER, LEDGER)]  # these two go last
+    old = [n for n in m.get("files", []) if isinstance(n, str)]
+    new = dict(format=FORMAT, kind=m.get("kind", kind), files=sorted(set(old) | set(names)))
     if new != m:
         text = json.dumps(new, indent=1)
-        _atomic(folder / MARKER, lambda tmp: Path(tmp).write_text(text + "\n"))
+        _atomic(folder / MARKER, lambda tmp: Path(tmp).write_text(text + "\n"), record=False)
+    for n in names:
+        if (folder / n).is_file() and not (folder / n).is_symlink():
+            _record(folder / n, folder)
 
 
-def owned_files(folder: Path) -> list[Path] | None:
-    """The files in `folder` that smojax wrote (by its marker, else by the legacy names), or None when
-    it is not a smojax results folder."""
+def _ledger(folder: Path) -> dict[str, dict]:
+    """{path: its last record} of the ledger of `folder`. A line that is not a record is refused,
+    except a last line cut short (a write killed mid-line)."""
+    f = Path(folder) / LEDGER
+    if f.is_symlink():
+        raise ResultsExistError(f"{f} is a symbolic link: this folder was not written by smojax. Nothing was "
+                                "deleted; inspect the folder, then move it away or delete it yourself")
+    try:
+        text = f.read_text()
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ResultsExistError(f"cannot read {f} ({exc}); nothing was deleted") from None
+    lines = text.split("\n")
+    records = {}
+    for i, line in enumerate(lines):
+        if not line:
+            continue
+        try:
+            r = json.loads(line)
+        except ValueError:
+            if i == len(lines) - 1:
+                continue  # cut short by a kill: the write it records did not finish either
+            r = None
+        ok = isinstance(r, dict) and (r.get("tmp") is True or (
+            isinstance(r.get("size"), int) and isinstance(r.get("sha256"), str)
+            and re.fullmatch(r"[0-9a-f]{64}", r["sha256"])))
+        if not ok:
+            raise ResultsExistError(f"{f} line {i + 1} is not a record of a file smojax wrote; nothing was "
+                                    "deleted. Inspect the folder, then move it away or delete it yourself")
+        records[_name(folder, r.get("path"))] = r
+    return records
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def removal_plan(folder: Path) -> tuple[list[Path], list[Path]]:
+    """(files, folders) that `remove_results(folder)` deletes, checked before anything is: each file is
+    one the ledger records, at its recorded size and SHA-256 (a temporary file of an unfinished write
+    by its mkstemp name), a regular file whose path inside `folder` has no symbolic link; each
+    folder a results folder nested in it (a comparison's laws) or one of SUBFOLDERS. Anything else
+    the marker or ledger says, a symlinked results folder, or a recorded file changed since, raises
+    ResultsExistError naming it."""
     folder = Path(folder)
+    why = "Nothing was deleted; inspect the folder, then move it away or delete it yourself"
+    if folder.is_symlink():
+        raise ResultsExistError(f"{folder} is a symbolic link to {os.path.realpath(folder)}; --overwrite deletes "
+                                "only inside a real results folder. " + why)
     m = read_marker(folder)
-    if m is not None:
-        names, patterns = m.get("files", []), m.get("patterns", [])
-    elif legacy_kind(folder) is not None:
-        names, patterns = LEGACY_FILES, LEGACY_PATTERNS + PATTERNS["sweep"]
-    else:
-        return None
-    found = {folder / n for n in names if ".." not in Path(n).parts and (folder / n).is_file()}  # nested folders: remove_results
-    for pat in patterns:
-        found.update(p for p in folder.glob(pat) if p.is_file())
-    if (folder / MARKER).is_file():
-        found.add(folder / MARKER)
-    return sorted(found)
+    if m is None:
+        if legacy_kind(folder) is None:
+            raise ResultsExistError(f"{folder} is not a smojax results folder (no {MARKER}); not deleting anything")
+    if m is None or m["format"] < FORMAT:
+        raise ResultsExistError(f"{folder} was written by a smojax that did not record its files' sizes and "
+                                "hashes, so --overwrite cannot tell its files from yours and deletes nothing. "
+                                "Move or delete the folder yourself, or choose another --out")
+    if (folder / MARKER).is_symlink():
+        raise ResultsExistError(f"{folder / MARKER} is a symbolic link. " + why)
+    root = Path(os.path.realpath(folder))
+
+    def inside(rel: str) -> Path:
+        p = folder / rel
+        if os.path.realpath(p) != str(root / rel):  # a link on the way, or out of the folder
+            raise ResultsExistError(f"{p} leads through a symbolic link (to {os.path.realpath(p)}); --overwrite "
+                                    "deletes only inside the results folder. " + why)
+        return p
+
+    files, folders = [], []
+    for rel, r in _ledger(folder).items():
+        if rel in (MARKER, LEDGER):
+            continue  # deleted last, by `remove_results`
+        p = inside(rel)
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            raise ResultsExistError(f"{p} is recorded as a file smojax wrote but is not a plain file. " + why)
+        if r.get("tmp"):
+            if not TMP_RE.fullmatch(p.name):
+                raise ResultsExistError(f"{folder / LEDGER} records {rel!r} as a temporary file, which is not "
+                                        "a name smojax gives one. " + why)
+        elif st.st_size != r["size"] or _sha256(p) != r["sha256"]:
+            raise ResultsExistError(f"{p} changed since smojax wrote it (its size or SHA-256 differs from the "
+                                    f"record in {LEDGER}): it may be yours now. Nothing was deleted; move it out of "
+                                    "the folder (or delete it yourself) and run again")
+        files.append(p)
+    for rel in m.get("files", []):
+        _name(folder, rel)
+        p = inside(rel)
+        if p.is_dir() and (p / MARKER).is_file():  # a nested results folder (a law of a comparison)
+            sub_files, sub_folders = removal_plan(p)
+            files += sub_files
+            folders += sub_folders + [p]
+    for d in SUBFOLDERS:
+        if (folder / d).is_dir():
+            folders.append(inside(d))
+    return files, folders
 
 
 def remove_results(folder: Path) -> list[str]:
-    """Delete the files smojax wrote in `folder` (and folders they leave empty); returns the names of
-    what is left (the user's own files). Refuses a folder that is not a smojax results folder."""
+    """Delete the files smojax recorded in `folder` (`removal_plan`: all checked before the first is
+    deleted), then its marker and ledger, then the folders they leave empty, the results folder itself
+    included, never a folder above it; returns the names of what is left (the user's own files)."""
     folder = Path(folder)
-    files = owned_files(folder)
-    if files is None:
-        raise ResultsExistError(f"{folder} is not a smojax results folder (no {MARKER}); not deleting anything")
-    marker = folder / MARKER
-    for sub in (read_marker(folder) or {}).get("files", []):  # a nested results folder (a law of a comparison)
-        d = folder / sub
-        if ".." not in Path(sub).parts and d.is_dir() and (d / MARKER).is_file():
-            remove_results(d)
+    files, folders = removal_plan(folder)
     for f in files:
-        if f != marker:
-            f.unlink(missing_ok=True)
-    marker.unlink(missing_ok=True)  # last: until the files are gone the folder stays recognisable
-    for d in sorted({f.parent for f in files if f.parent != folder}, key=lambda p: len(p.parts), reverse=True):
+        f.unlink(missing_ok=True)
+    for d in [*folders, folder]:
+        for f in (d / LEDGER, d / MARKER):  # last: until the files are gone the folder stays recognisable
+            if not f.is_symlink():
+                f.unlink(missing_ok=True)
         try:
             d.rmdir()
         except OSError:
             pass  # holds the user's files
-    left = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
-    if not left:
-        shutil.rmtree(folder)
-    return left
+    if not folder.is_dir():
+        return []
+    return sorted(str((Path(d) / n).relative_to(folder)) for d, _, names in os.walk(folder) for n in names)
 
 
 def check_target(out: Path, overwrite: bool = False, resume: bool = False, kind: str = "run") -> None:
     """Refuse to write into a non-empty folder unless the user said --overwrite (or --resume), and
-    refuse --overwrite of a folder smojax did not write; check that the folder can be written."""
+    refuse --overwrite of a folder whose files smojax cannot delete safely (`removal_plan`); check
+    that the folder can be written."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ResultsExistError(f"{out} exists and is not a folder; choose another --out")
@@ -192,10 +305,12 @@ def check_target(out: Path, overwrite: bool = False, resume: bool = False, kind:
             raise ResultsExistError(
                 f"results folder {out} already exists and is not empty; pass {hint}--overwrite to replace "
                 "the results smojax wrote there, or --out DIR for a new folder")
-        if overwrite and owned_files(out) is None:
+        if overwrite and read_marker(out) is None and legacy_kind(out) is None:
             raise ResultsExistError(
                 f"--overwrite: {out} is not a smojax results folder (it has no {MARKER} and no smojax "
                 "meta.json); not deleting anything in it. Choose another --out")
+        if overwrite:
+            removal_plan(out)  # a folder whose files cannot be deleted safely: refused before computing
     check_writable(out)
 
 
@@ -233,17 +348,24 @@ def make_staging(out: Path) -> Path:
     return staging
 
 
-def _atomic(path: Path, write) -> None:
+def _atomic(path: Path, write, record: bool = True) -> None:
+    """Write `path` through a temporary file renamed into place; in a results folder, the temporary
+    file and then the written file are recorded in its ledger (`removal_plan`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    root = _results_root(path) if record else None
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     os.close(fd)
     try:
+        if root is not None:
+            _record(path.parent / os.path.basename(tmp), root, tmp=True)
         write(tmp)
         os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; results are shared like any file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    if root is not None:
+        _record(path, root)
 
 
 def jsonable(o):

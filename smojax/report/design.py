@@ -139,9 +139,8 @@ def _check_design_target(path: Path) -> None:
 
     if path.exists() and not path.is_file():
         raise results.ResultsExistError(f"design --out {path}: exists and is not a file; give a .json path")
-    owned = results.owned_files(path.parent) if path.parent.is_dir() else None
-    if owned is not None and path.resolve() in {f.resolve() for f in owned}:
-        raise results.ResultsExistError(f"design --out {path}: that is a file of the results folder "
+    if path.parent.is_dir() and results.folder_kind(path.parent) is not None:
+        raise results.ResultsExistError(f"design --out {path}: that is inside the results folder "
                                         f"{path.parent}; give another .json path")
     if path.is_file():
         try:

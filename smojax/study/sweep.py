@@ -102,11 +102,16 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
     if lead:
         if overwrite and out.is_dir() and any(out.iterdir()):
             staging = work = results.make_staging(out)
-        if saved is None:
-            sweep_resume.start_folder(work, p)
-        else:
-            results.claim(work, "sweep", ["study.json", "config.toml", "meta.json"])
-        results.chunk_dir(work).mkdir(parents=True, exist_ok=True)
+        try:
+            if saved is None:
+                sweep_resume.start_folder(work, p)
+            else:
+                results.claim(work, "sweep", ["study.json", "config.toml", "meta.json"])
+            results.chunk_dir(work).mkdir(parents=True, exist_ok=True)
+        except BaseException:  # no staging folder is left behind
+            if staging is not None:
+                shutil.rmtree(staging, ignore_errors=True)
+            raise
         have = done_chunks(work, p)  # once: one listing and one footer per chunk file
         todo = [c for c in range(p.n_chunks) if c not in have]
         try:
