@@ -184,3 +184,20 @@ def test_bad_comparisons_are_refused_before_anything_runs(tmp_path, sweep, messa
         run_compare(_compare_cfg(**sweep), tmp_path / "c", progress=False, stream=io.StringIO())
     assert message in str(exc.value)
     assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("kind, extra", [("step", {}), ("sin", {"fault.frequency": 10.0})])
+def test_proposed_super_twisting_gains_meet_levants_condition(kind, extra):
+    """Without observer.k1, k2 `smojax design` proposes them from the fault's rate (estimated, with a
+    margin, never below γ₂ over the observer's time constant): never k = 0, and Levant's condition holds."""
+    cfg = load_config(EX61, {"observer.injection": "super_twisting", "fault.kind": kind, "fault.t0": 0.2,
+                             "solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, **extra})
+    r = check_design(cfg)
+    st = r.super_twisting
+    assert min(st["k1"]) > 0 and min(st["k2"]) > 0 and min(st["C1"], st["C2"]) > 0
+    if kind == "sin":  # the estimate from the run, not the floor: 1.5 × aω
+        assert st["C1"] == pytest.approx(1.5 * 10.0 * abs(cfg["fault"]["amplitude"]), rel=1e-3)
+    for i in (1, 2):
+        c = r.check(f"super-twisting gains, w{i} (Levant 1998)")
+        assert c.status == "holds", c.detail
+        assert c.values["k2"] > c.values["C"] and c.values["k1"] ** 2 * c.values["m"] >= c.values["required_k1_sq_m"]

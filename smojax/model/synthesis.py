@@ -15,6 +15,7 @@ check raises `AssumptionError` naming the condition.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -357,6 +358,17 @@ def necessary_conditions_text(A, C, E, F=None, A0_given=False, alpha=0.0) -> str
 
 
 # ----------------------------------------------------------------------------- proposing a design
+
+
+def levant_gains(m: float, C: float) -> tuple[float, float]:
+    """Super-twisting gains (k₁, k₂) that meet Levant's condition α > C, λ² ≥ 4C(α + C)/(α − C) = 12C
+    at α = 2C on the sliding variable scaled by m = FC̄Ē (λ = k₁√m, α = k₂), with a margin:
+    α = 2C, λ = 4√C, i.e. k₁ = 4√(C/m), k₂ = 2C (Levant, Automatica 34(3), 1998, (5)). C > 0 and
+    m > 0 are required."""
+    if not (C > 0 and m > 0):
+        raise ValueError(f"levant_gains needs C > 0 and m > 0, got C = {C}, m = {m}")
+    return 4.0 * math.sqrt(C / m), 2.0 * C
+
 
 DEFAULT_ALPHA = 1.0  # [1/s] decay rate asked of A0i = Āii − LiC̄ii when no poles are given
 

@@ -95,6 +95,13 @@ def render(r) -> str:
         out.append("")
     if getattr(r, "proposal", None):
         out += proposal_lines(r.proposal)
+    if getattr(r, "super_twisting", None):
+        st = r.super_twisting
+        out += ["Proposed super-twisting gains: [observer] leaves k1, k2 out (Levant's condition with a margin: k1 = 4√(C/m), k2 = 2C)",
+                f"  C1 = {num(st['C1'])}, C2 = {num(st['C2'])} ({st['how']}); m = {mat(st['m'])}",
+                "  the checks below use them; to run them, paste:", ""]
+        out += ["    " + ln for ln in to_toml({"observer": {"k1": st["k1"], "k2": st["k2"]}}).strip().splitlines()]
+        out.append("")
     if r.certificates:
         out.append("Lyapunov pairs (4.7)–(4.8)")
         for i, c in r.certificates.items():

@@ -48,6 +48,7 @@ from smojax.dynamics.observer import Design
 from smojax.engine.store import jsonable
 from smojax.numerics import float64
 from smojax.dynamics.schemes import SCHEMES, sliding_gains, stability_ratio
+from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
 from smojax.model.system import AssumptionError, Plant, is_observable
 
@@ -103,6 +104,7 @@ class DesignReport:
     proposal: dict = field(default_factory=dict)  # the synthesized gains, where the config leaves them out
     search: dict = field(default_factory=dict)    # the search of the family of decouplings (`decoupling.search`)
     sensors: list = field(default_factory=list)   # output sets tried where no decoupling works (`sensor_sets`)
+    super_twisting: dict = field(default_factory=dict)  # proposed k1, k2 where the config leaves them out
 
     @property
     def failures(self) -> list:
@@ -725,26 +727,75 @@ class TrackRates:
     how: str
 
 
-def track_rates(exp: Experiment, match: Matching, c1: float | None = None, c2: float | None = None) -> TrackRates:
-    """C₁, C₂ as given, else estimated: C₁ as max |Δf_a|/dt over a nominal run of the config
-    (every step recorded; the jump at the onset t₀ left out), C₂ = C₁ + Σₖ|cₖ|ωₖ from the matched
-    disturbance d̄ = Σₖ cₖ sin(ωₖt + φₖ). An estimate from one run, not a proof."""
+RATE_MARGIN = 1.5  # on a rate estimated from one nominal run: what one run shows is a lower bound
+
+
+def _fault_trace(exp: Experiment):
+    """t, f_a(t) of a nominal run of the config, every step recorded. f_a does not depend on the
+    observer, so the run uses the smooth law (4.4) and the gains synthesized for the config: it needs no
+    super-twisting gains (which this trace serves to propose)."""
+    import copy
+
+    import jax
+
+    cfg = copy.deepcopy(exp.cfg)
+    o = cfg["observer"]
+    for k, v in (exp.proposal.gains.items() if exp.proposal is not None else ()):
+        if o[k] is None:
+            o[k] = np.asarray(v).tolist()
+    o["injection"] = "smooth"
+    run = Experiment(cfg)
+    with float64():
+        _, tr = jax.jit(run.simulator(record_every=1))(run.base_params())
+    return np.asarray(tr["t"]), np.asarray(tr["fault"])
+
+
+def track_rates(exp: Experiment, match: Matching, c1: float | None = None, c2: float | None = None,
+                floors: tuple = (0.0, 0.0), margin: float = 1.0) -> TrackRates:
+    """C₁, C₂ as given, else estimated: C₁ = margin × max |Δf_a|/dt over a nominal run of the
+    config (every step recorded; the jump at the onset t₀ left out), C₂ = C₁ + Σₖ|cₖ|ωₖ from the
+    matched disturbance d̄ = Σₖ cₖ sin(ωₖt + φₖ). An estimate is raised to `floors`. An estimate from
+    one run, not a proof: a given design's gains are checked against it as it is (margin 1), and
+    gains are proposed (`_propose_st`) for RATE_MARGIN times it, raised to the floors of
+    `rate_floors` (a step has ḟ_a = 0 after its jump: gains for C = 0 would be k = 0)."""
     how = []
     if c1 is None:
-        import jax
-
-        with float64():
-            _, tr = jax.jit(exp.simulator(record_every=1))(exp.base_params())
-        t, f = np.asarray(tr["t"]), np.asarray(tr["fault"])
+        t, f = _fault_trace(exp)
         rate = np.abs(np.diff(f)) / np.diff(t)
         after = t[1:] > exp.cfg["fault"]["t0"] + 2 * exp.cfg["solver"]["dt"]
-        c1 = float(np.max(rate[after])) if after.any() else 0.0
-        how.append("C₁ = max |Δf_a/dt| of a nominal run (an estimate)")
+        c1 = margin * (float(np.max(rate[after])) if after.any() else 0.0)
+        how.append("C₁ = " + ("" if margin == 1 else f"{margin:g} × ") + "max |Δf_a/dt| of a nominal run (an estimate)")
+        if c1 < floors[0]:
+            c1 = floors[0]
+            how.append("raised to γ₂·|Re λ| of the slowest pole of A01 (a jump tracked over the observer's time constant)")
     if c2 is None:
         freq = np.abs(np.atleast_2d(np.asarray(exp.cfg["disturbance"]["frequency"], float)))
         c2 = c1 + (float(np.sum(np.abs(match.c) * freq[0])) if match.holds and match.c.size else math.inf)
         how.append("C₂ = C₁ + Σ|cₖ|ωₖ of the matched disturbance")
+        if c2 < floors[1]:
+            c2 = floors[1]
+            how.append("raised to γ₂·|Re λ| of the slowest pole of A02")
     return TrackRates(c1=c1, c2=c2, how="; ".join(how) or "as given in [design]")
+
+
+def rate_floors(gamma2: float, A01, A02) -> tuple[float, float]:
+    """γ₂·|Re λ|ₘᵢₙ(A0ᵢ), i = 1, 2 (γ₂ = 1 in the fault's unit where there is no fault): the rate of
+    a jump of the fault's size spread over the slowest time constant of observer i."""
+    g = gamma2 if gamma2 > 0 else 1.0
+    return tuple(g * float(np.min(np.abs(_eigs(A0).real))) for A0 in (A01, A02))
+
+
+def propose_super_twisting(m: tuple, rates: TrackRates) -> dict:
+    """k₁, k₂ ([for w₁, for w₂]) meeting Levant's condition for C₁, C₂ (`synthesis.levant_gains`)."""
+    k = [synthesis.levant_gains(mi, ci) for mi, ci in zip(m, (rates.c1, rates.c2))]
+    return dict(k1=[k[0][0], k[1][0]], k2=[k[0][1], k[1][1]], C1=rates.c1, C2=rates.c2, m=list(m), how=rates.how)
+
+
+def _levant_text(m: float, c: float) -> str:
+    if c <= 0:
+        return f"for C = 0 any k1, k2 > 0 meet it"
+    k1, k2 = synthesis.levant_gains(m, c)
+    return f"gains that meet it for this C: k1 = {num(k1)}, k2 = {num(k2)}"
 
 
 def super_twisting_checks(design: Design, dec: Decoupled, rates: TrackRates) -> list[Check]:
@@ -752,8 +803,8 @@ def super_twisting_checks(design: Design, dec: Decoupled, rates: TrackRates) -> 
     differentiation via sliding mode technique", Automatica 34(3), 1998, (5)): on the sliding
     variable scaled by mᵢ = FᵢC̄ᵢᵢĒᵢ, σ̇ᵢ/mᵢ = wᵢ − (what wᵢ tracks) + decaying terms, so with
     λ = k₁√mᵢ, α = k₂ and C ≥ |d/dt| of what wᵢ tracks, finite-time convergence needs α > C and
-    λ² ≥ 4C(α + C)/(α − C). A choice that meets it, α = 2C and λ = √(12C) (k₁ = √(12C/mᵢ)), is
-    stated for the bound used (Levant's practical α = 1.1C, λ = 1.5√C does not meet it)."""
+    λ² ≥ 4C(α + C)/(α − C). A choice that meets it, `synthesis.levant_gains`, is stated for the
+    bound used (Levant's practical α = 1.1C, λ = 1.5√C does not meet it)."""
     out = []
     for i, (m, c) in enumerate(zip(sliding_gains(design, dec), (rates.c1, rates.c2))):
         k1, k2 = float(design.k1[i]), float(design.k2[i])
@@ -765,8 +816,8 @@ def super_twisting_checks(design: Design, dec: Decoupled, rates: TrackRates) -> 
         ok = k2 > c and k1 * k1 * m >= need
         out.append(Check(name, HOLDS if ok else FAILS, False,
                          f"k2 = {num(k2)} vs C{i + 1} = {num(c)}; k1²m{i + 1} = {num(k1 * k1 * m)} vs "
-                         f"4C(k2 + C)/(k2 − C) = {num(need)} ({rates.how}); gains that meet it for this C: "
-                         f"k1 = {num(math.sqrt(12 * c / m))}, k2 = {num(2 * c)}",
+                         f"4C(k2 + C)/(k2 − C) = {num(need)} ({rates.how}); "
+                         + _levant_text(m, c),
                          dict(k1=k1, k2=k2, C=c, m=m, required_k1_sq_m=need)))
     return out
 
@@ -792,6 +843,25 @@ def stability_checks(design: Design, dec: Decoupled, scheme: str, dt: float) -> 
 
 
 # ----------------------------------------------------------------------------- from a config
+
+
+def _propose_st(exp: Experiment, dec: Decoupled, dz: dict) -> dict:
+    """Super-twisting gains for a config that leaves k1 or k2 out (`propose_super_twisting`): m_i
+    and the poles of A0i from the config's (or the synthesized) L_i, F_i, C_i from [design]
+    track_rate1/2 or estimated (`track_rates`), never below the floors of `rate_floors`."""
+    o = dict(exp.cfg["observer"])
+    for k, v in (exp.proposal.gains.items() if exp.proposal is not None else ()):
+        if o[k] is None:
+            o[k] = v
+    L1, L2, F1, F2 = (_2d(o[k]) for k in ("L1", "L2", "F1", "F2"))
+    m = (float((F1 @ dec.C11 @ dec.E1).squeeze()), float((F2 @ dec.C22 @ dec.E2).squeeze()))
+    fault = exp.cfg["fault"]
+    g2, _ = FAULTS[fault["kind"]].bound({k: fault.get(k, v) for k, v in FAULT_DEFAULTS.items()},
+                                        exp.cfg["solver"]["t_final"])
+    floors = rate_floors(float(g2), dec.A11 - L1 @ dec.C11, dec.A22 - L2 @ dec.C22)
+    match = disturbance_matching(dec, exp.cfg["disturbance"]["amplitude"])
+    rates = track_rates(exp, match, dz.get("track_rate1"), dz.get("track_rate2"), floors, RATE_MARGIN)
+    return propose_super_twisting(m, rates)
 
 
 def check_design(cfg: dict) -> DesignReport:
@@ -847,6 +917,12 @@ def check_design(cfg: dict) -> DesignReport:
                             f"the config gives L1, F1, L2, F2, synthesized by smojax earlier: {rec}" if rec
                             else "the config gives L1, F1, L2, F2"))
 
+    law = INJECTIONS[cfg["observer"]["injection"]]
+    if {"k1", "k2"} <= set(law.requires) and any(cfg["observer"][k] is None for k in ("k1", "k2")):
+        report.super_twisting = _propose_st(exp, dec, dz)
+        for k in ("k1", "k2"):
+            if cfg["observer"][k] is None:
+                cfg["observer"][k] = report.super_twisting[k]
     design = exp.design
     report.gains = gain_table(design, dec, dz.get("poles1"), dz.get("poles2"))
     checks += observer_gain_checks(design, dec)
@@ -878,8 +954,10 @@ def check_design(cfg: dict) -> DesignReport:
     checks += reaching_checks(design, dec, bounds, margins)
 
     if {"k1", "k2"} <= set(design.law.requires):
-        checks += super_twisting_checks(design, dec, track_rates(exp, match, dz.get("track_rate1"),
-                                                                  dz.get("track_rate2")))
+        st = report.super_twisting
+        rates = (TrackRates(c1=st["C1"], c2=st["C2"], how=st["how"]) if st else
+                 track_rates(exp, match, dz.get("track_rate1"), dz.get("track_rate2")))
+        checks += super_twisting_checks(design, dec, rates)
     report.stability = stability_table(design, dec, sol["scheme"], sol["dt"])
     checks += stability_checks(design, dec, sol["scheme"], sol["dt"])
     return report
