@@ -274,9 +274,26 @@ class Experiment:
         m = self.cfg["metrics"]
         return MetricSpec(t_eval=m["t_eval"], t_end=m["t_end"], band_rel=m["band_rel"], bound=m["bound"])
 
+    def sample_steps(self, varied=()) -> int:
+        """A sampled observer's plant steps per sample, Ts/dt, where every sample has the config's Ts
+        and dt (neither is among `varied`, the params paths that a study varies per sample); 0 where
+        they vary, and for the continuous observer (`make_simulator`)."""
+        c = self.cfg
+        if c["observer"]["implementation"] != "sampled" or {("sample_period",), ("dt",)} & set(varied):
+            return 0
+        return int(round(c["observer"]["sample_period"] / c["solver"]["dt"]))
+
+    def held_noise(self, varied=()) -> bool:
+        """Whether at most one sensor sample begins within each of a sampled observer's samples:
+        noise.sample_period ≥ Ts for every sample (neither varied, `sample_steps`)."""
+        Tn = self.cfg["noise"]["sample_period"]
+        return (self.sample_steps(varied) > 0 and ("noise", "sample_period") not in set(varied)
+                and Tn >= self.cfg["observer"]["sample_period"] * (1 - 1e-9))
+
     def simulator(self, n_steps: int | None = None, record_every: int = 0, dtype=jnp.float64, checkpoint=False,
-                  max_delay: int | None = None):
-        """`max_delay`: the largest sensor.delay of any sample (a study's; default the config's)."""
+                  max_delay: int | None = None, varied=()):
+        """`max_delay`: the largest sensor.delay of any sample (a study's; default the config's);
+        `varied`: the params paths that vary per sample (a study's; default none)."""
         c = self.cfg
         return make_simulator(
             self.system, self.decoupled, fault_kind=c["fault"]["kind"],
@@ -285,7 +302,8 @@ class Experiment:
             metrics=self.metric_spec, record_every=record_every, dtype=dtype, checkpoint=checkpoint,
             grid=self.grid, implementation=c["observer"]["implementation"],
             discretisation=c["observer"]["discretisation"],
-            max_delay=c["sensor"]["delay"] if max_delay is None else max_delay)
+            max_delay=c["sensor"]["delay"] if max_delay is None else max_delay,
+            sample_steps=self.sample_steps(varied), held_noise=self.held_noise(varied))
 
     def base_params(self, dtype=np.float64) -> dict:
         """One sample's params dict as NumPy arrays (the key from the config's seed, sample 0)."""

@@ -124,12 +124,16 @@ def rk_step(tableau: ButcherTableau, rhs: Callable, t, y, dt):
     return jax.tree.map(lambda u, v: u + dt * v, y, incr), aux
 
 
+def measured(model: Model, params, t, x, ny, buffer):
+    """The measured y = Q(Cx + bias + noise), or a delayed sample (`sensors`), and u = u(t, y)."""
+    y = sensors.measure(params["sensor"], sensors.live(model.plant, params["sensor"], x, ny), buffer)
+    return y, model.system.input_law(t, y)
+
+
 def plant_rhs(model: Model, params, t, x, ny, buffer):
-    """(2.1)–(2.2) with the measured y = Q(Cx + bias + noise), or a delayed sample (`sensors`): ẋ,
-    and the stage values the observer sees."""
+    """(2.1)–(2.2) with the measured y (`measured`): ẋ, and the stage values the observer sees."""
     pl = model.plant
-    y = sensors.measure(params["sensor"], sensors.live(pl, params["sensor"], x, ny), buffer)
-    u = model.system.input_law(t, y)
+    y, u = measured(model, params, t, x, ny, buffer)
     fa = signals.fault(model.fault_kind, params["fault"], t, u)
     d = signals.disturbance(model.disturbance, t)
     dx = (mv(pl["A"], x) + model.system.nonlinearity(t, x, u, pl["params"]) + pl["E"] * fa + mv(pl["D"], d)
@@ -258,34 +262,66 @@ def _imex_advance(model: Model, params, state: State, k, t, dt, v_end):
                                          sigma1=s1, sigma2=s2, u=stages[0].u[0], d=stages[0].d[0])
 
 
-def _sampled_advance(model: Model, params, state: State, k, t, dt):
-    """The sampled observer (`sampled`): the plant over [t, t + dt]; at a sample instant the observer
-    takes its step of Ts from the sampled v and u and the held f̂_a, σ₁, σ₂ are renewed."""
+@dataclass
+class Update:
+    """A sampled observer's update at the start t_k of a sample (`sample_update`), held over its plant
+    steps: ẑ⁺, the law states q⁺, the held f̂_a, σ₁, σ₂, and whether it is new at t_k."""
+
+    zhat: Any
+    injection: tuple
+    held: dict
+    now: Any
+
+
+_pytree(Update)
+
+
+def sample_update(model: Model, params, state: State, k, masked: bool) -> Update:
+    """The sampled observer (`sampled`) at the start t_k of step k: its step of Ts from the sampled
+    v(t_k) and u(t_k). masked (the flat scan, k any step): taken where t_k is a sample instant, the
+    old estimate, law states and held values kept at the other steps; else t_k is one."""
     des, dec = params["design"], model.dec
-    x1, stages = _plant_step(model, params, state, t, dt)
+    t, dt, _ = model.grid.at(k, params["dt"], params["noise"]["sample_period"])
     Ts = params["sample_period"]
-    idx = lambda kk: jnp.floor(kk * dt / Ts + 1e-9)  # noqa: E731  (the sample a step lies in)
-    now = (k == 0) | (idx(k) != idx(k - 1))
-    v, u = stages[0].v, stages[0].u
-    zh, q = state.zhat, state.injection
+    y, u = measured(model, params, t, state.x, state.noise, state.sensor)
+    v, zh, q = mv(dec.S, y), state.zhat, state.injection
     zh1, q1, w, s, held = model.discretisation.update(des, dec, model.sampled_const, Ts, zh, q, v, u,
                                                       _fbar(model, t, zh, u))
     fa_hat = des.law.reading(w[0], s[0], des.injection_params(0), (q1 if held else q)[0], held=held)
-    new = dict(fault_hat=fa_hat, sigma1=s[0], sigma2=s[1])
-    pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(now, x, y), a, b)  # noqa: E731
-    hold = pick(new, state.held)
-    out = dict(hold, fault=stages[0].fault, u=stages[0].u[0], d=stages[0].d[0])
-    return x1, pick(zh1, zh), pick(q1, q), hold, out, now
+    new = Update(zhat=zh1, injection=q1, held=dict(fault_hat=fa_hat, sigma1=s[0], sigma2=s[1]),
+                 now=jnp.ones((), bool))
+    if not masked:
+        return new
+    idx = lambda kk: jnp.floor(kk * dt / Ts + 1e-9)  # noqa: E731  (the sample a step lies in)
+    now = (k == 0) | (idx(k) != idx(k - 1))
+    old = Update(zhat=zh, injection=q, held=state.held, now=jnp.zeros((), bool))
+    return jax.tree.map(lambda a, b: jnp.where(now, a, b), new, old)
 
 
-def step(state: State, k, params, model: Model) -> tuple[State, dict]:
-    """Step k → k + 1 of one sample; outputs are the values at t_k (the trace's row)."""
+def _sampled_advance(model: Model, params, state: State, t, dt, update: Update, first):
+    """The plant over [t, t + dt] under a sampled observer, the update of its sample held; the
+    estimate is renewed at the sample's first step."""
+    x1, stages = _plant_step(model, params, state, t, dt)
+    out = dict(update.held, fault=stages[0].fault, u=stages[0].u[0], d=stages[0].d[0])
+    return x1, update.zhat, update.injection, update.held, out, update.now & first
+
+
+def step(state: State, k, params, model: Model, update: Update | None = None, first=True,
+         noise_next=None) -> tuple[State, dict]:
+    """Step k → k + 1 of one sample; outputs are the values at t_k (the trace's row). A sampled
+    observer's `update` of the sample that step k lies in (`sample_update`) is held over the step;
+    `first`: whether step k is that sample's first. `noise_next`: the noise of the next sensor
+    sample, drawn once for the observer's sample (where at most one sensor sample begins in it);
+    None: drawn at this step."""
     nominal, Ts = params["dt"], params["noise"]["sample_period"]
     t, dt, j = model.grid.at(k, nominal, Ts)
     _, _, j1 = model.grid.at(k + 1, nominal, Ts)
     active = t < model.t_final - 0.5 * dt  # a sample with a larger dt than the compiled one stops early
     new_sample = j1 != j
-    ny_next = model.noise.advance(state.noise, params["noise"], params["key"], j1, new_sample)
+    if noise_next is None:
+        ny_next = model.noise.advance(state.noise, params["noise"], params["key"], j1, new_sample)
+    else:
+        ny_next = jnp.where(new_sample, noise_next, state.noise)
     sensor, pl = params["sensor"], model.plant
     live_end = lambda x1: sensors.live(pl, sensor, x1, ny_next)  # noqa: E731
     buffer_end = lambda x1: sensors.push(state.sensor, live_end(x1), new_sample)  # noqa: E731
@@ -299,7 +335,7 @@ def step(state: State, k, params, model: Model) -> tuple[State, dict]:
         x1, zh1, q1, out = advance(model, params, state, k, t, dt, v_end)
         held1, renewed = state.held, True
     else:
-        x1, zh1, q1, held1, out, renewed = _sampled_advance(model, params, state, k, t, dt)
+        x1, zh1, q1, held1, out, renewed = _sampled_advance(model, params, state, t, dt, update, first)
     keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)  # noqa: E731
     x, zh = state.x, state.zhat
     z_err = zh - mv(model.dec.T, x)
@@ -382,37 +418,72 @@ def make_simulator(system: Plant, dec: Decoupled, *, fault_kind: str, noise_kind
                    n_steps: int, t_final: float, metrics: MetricSpec = MetricSpec(), record_every: int = 0,
                    dtype=jnp.float64, checkpoint: bool = False, grid: StepGrid = GRIDS["uniform"],
                    implementation: str = "continuous", discretisation: str = "implicit",
-                   max_delay: int = 0) -> Callable:
+                   max_delay: int = 0, sample_steps: int = 0, held_noise: bool = False) -> Callable:
     """Build the pure single-sample simulation `params -> (metrics, trace)`. `record_every` > 0 also
     returns the outputs decimated to every `record_every`-th step; 0 returns metrics only (memory
     O(1) in the horizon). `checkpoint`: reverse-mode differentiation keeps only the carry of each
     step (`jax.checkpoint`) and recomputes the step's inside, so a gradient through the whole scan
     costs O(steps × |State|) memory instead of O(steps × every intermediate of a step).
     `grid`: where the steps lie (`timegrid`); `implementation`: "continuous", or "sampled" with its
-    `discretisation` (`sampled`); `max_delay`: the largest sensor delay of any sample (`sensors`)."""
+    `discretisation` (`sampled`); `max_delay`: the largest sensor delay of any sample (`sensors`).
+
+    `sample_steps`: a sampled observer's plant steps per sample, Ts/dt, where it is the same for
+    every sample this simulator runs. The scan is then nested: an outer step per sensor sample
+    updates the observer once, an inner scan takes the plant over the sample's steps with the update
+    held. 0 (Ts or dt differ between samples), or a count that does not divide `n_steps` or
+    `record_every`: one flat scan over the plant steps that computes the update at every step and
+    keeps it where a sample begins (the same numbers, at a higher cost). `held_noise`: at most one
+    sensor sample begins within each observer sample (noise.sample_period ≥ Ts), so the nested scan
+    draws the sensor noise once per observer sample, not at every plant step."""
     SCHEMES[scheme], signals.FAULTS[fault_kind], signals.NOISES[noise_kind]  # unknown names: errors
     IMPLEMENTATIONS[implementation]  # an unknown name: a ConfigError naming the registered ones
     disc = DISCRETISATIONS[discretisation].name if implementation == "sampled" else None
     nominal = system.matrices()["params"]
+    nested = (disc is not None and sample_steps > 0 and n_steps % sample_steps == 0
+              and record_every % sample_steps == 0)
+    unit = sample_steps if nested else 1  # plant steps per step of the outer scan
 
     def simulate(params):
         params = dict(params, design=params["design"].astype(dtype), dt=jnp.asarray(params["dt"], dtype))
         model = make_model(system, dec, nominal, params, scheme=scheme, fault_kind=fault_kind, noise_kind=noise_kind,
                            metrics=metrics, t_final=t_final, dtype=dtype, grid=grid, discretisation=disc)
-        body = lambda s, k: step(s, k, params, model)  # noqa: E731
+        body = lambda s, k, *held: step(s, k, params, model, *held)  # noqa: E731
         if checkpoint:
             body = jax.checkpoint(body)
+
+        def advance(c, k0, row: bool):
+            """`unit` plant steps from step k0 (a sample's, where nested), and the row of step k0."""
+            if disc is None:
+                return body(c, k0)
+            update = sample_update(model, params, c, k0, masked=not nested)
+            if unit == 1:
+                return body(c, k0, update)
+            noise_next = None
+            if held_noise:  # the sensor sample that begins in this one, if any, is that of step k0 + unit
+                _, _, j_end = model.grid.at(k0 + unit, params["dt"], params["noise"]["sample_period"])
+                noise_next = model.noise.advance(c.noise, params["noise"], params["key"], j_end, True)
+
+            def inner(c, k):
+                c, r = body(c, k, update, k == k0, noise_next)
+                return c, r if row else None
+
+            c, rows = lax.scan(inner, c, k0 + jnp.arange(unit))
+            return c, jax.tree.map(lambda r: r[0], rows) if row else None
+
+        if checkpoint and unit > 1:
+            advance = jax.checkpoint(advance, static_argnums=(2,))
         carry = initial_state(model, params, dtype, max_delay)
         if record_every:
             def block(c, j):
                 k0 = j * record_every
-                c, row = body(c, k0)
-                c, _ = lax.scan(lambda c, k: (body(c, k)[0], None), c, k0 + 1 + jnp.arange(record_every - 1))
+                c, row = advance(c, k0, True)
+                c, _ = lax.scan(lambda c, k: (advance(c, k, False)[0], None), c,
+                                k0 + unit * (1 + jnp.arange(record_every // unit - 1)))
                 return c, row
 
             carry, trace = lax.scan(block, carry, jnp.arange(n_steps // record_every))
         else:
-            carry, _ = lax.scan(lambda c, k: (body(c, k)[0], None), carry, jnp.arange(n_steps))
+            carry, _ = lax.scan(lambda c, k: (advance(c, k, False)[0], None), carry, unit * jnp.arange(n_steps // unit))
             trace = None
         return metric_acc.finalise(carry.acc, params["dt"]), trace
 
