@@ -1,0 +1,92 @@
+"""Both cores: a 4096-sample RK4 study of Example 6.1 on 1 CPU device against 2, interleaved.
+
+    .venv/bin/python benchmarks/devices.py                 # 5 runs of each, interleaved: 1, 2, 1, 2, ...
+    .venv/bin/python benchmarks/devices.py --t-final 2 --runs 3
+
+Each run is a fresh process (the CPU device count is fixed when JAX starts: `--cpu-devices`,
+`smojax.study.sweep.use_cpu_devices`) that computes one chunk of all the samples, sharded over its
+devices, with the program from a compilation cache that the first run of each count fills; the
+time is the chunk's alone (no start-up, no compilation). Example 6.1 (experiments/paper/ex61_fault1.toml)
+with RK4 at dt = 1e-4, `solver.batching = "soa"`, a random phase and amplitude of each disturbance
+component per sample. Prints each run's sample-steps/s and the medians.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+BASE = "experiments/paper/ex61_fault1.toml"
+
+
+def study(n: int, t_final: float) -> dict:
+    return {"solver.scheme": "rk4", "solver.dt": 1e-4, "solver.t_final": t_final, "solver.batching": "soa",
+            "metrics.t_eval": min(4.0, t_final / 3), "metrics.t_end": t_final,
+            "sweep": {"n_per_point": n, "chunk_size": n, "random": {
+                "disturbance.amplitude[0,0]": {"uniform": [0.5, 1.5], "relative": True},
+                "disturbance.amplitude[0,1]": {"uniform": [0.5, 1.5], "relative": True},
+                "disturbance.phase[0,0]": {"uniform": [0.0, 6.283185307179586]},
+                "disturbance.phase[0,1]": {"uniform": [0.0, 6.283185307179586]}}}}
+
+
+def worker(devices: int, n: int, t_final: float, cache: str) -> dict:
+    from smojax.study.sweep import use_cpu_devices
+
+    use_cpu_devices(devices)
+    import jax
+
+    from smojax.config import load
+    from smojax.engine.runner import use_compilation_cache
+    from smojax.numerics import float64
+    from smojax.study.chunks import Engine
+    from smojax.study.plan import plan
+
+    use_compilation_cache(cache)
+    over = study(n, t_final)
+    sweep = over.pop("sweep")
+    cfg = dict(load(BASE, overrides=over), sweep=sweep)
+    with float64():
+        p = plan(cfg)
+        e = Engine(p)
+        e.runner.compile()
+        t0 = time.perf_counter()
+        e.compute_chunk(0)
+        run = time.perf_counter() - t0
+    return dict(devices=len(jax.devices()), run_s=run, rate=p.n_samples * p.n_steps / run)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--samples", type=int, default=4096)
+    ap.add_argument("--t-final", type=float, default=20.0)
+    ap.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--cache", default="", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.worker:
+        print(json.dumps(worker(a.worker, a.samples, a.t_final, a.cache)))
+        return
+    rates = {1: [], 2: []}
+    with tempfile.TemporaryDirectory() as cache:
+        for r in range(a.runs):
+            for d in (1, 2):
+                out = subprocess.run([sys.executable, __file__, "--worker", str(d), "--samples", str(a.samples),
+                                      "--t-final", str(a.t_final), "--cache", cache], check=True,
+                                     capture_output=True, text=True, env=dict(os.environ))
+                res = json.loads(out.stdout.strip().splitlines()[-1])
+                rates[d].append(res["rate"])
+                print(f"run {r + 1}, {res['devices']} device(s): {res['rate']:.3g} sample-steps/s "
+                      f"({res['run_s']:.2f} s)", flush=True)
+    m1, m2 = statistics.median(rates[1]), statistics.median(rates[2])
+    print(json.dumps(dict(samples=a.samples, t_final=a.t_final, runs=a.runs, rates=rates, median_1=m1,
+                          median_2=m2, ratio=m2 / m1, load_average=os.getloadavg())))
+    print(f"median of {a.runs}: 1 device {m1:.3g}, 2 devices {m2:.3g} sample-steps/s: {m2 / m1:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
