@@ -184,6 +184,9 @@ _STATIC: dict[str, dict[str, tuple]] = {
         # gain synthesis where [observer] leaves L1 F1 / L2 F2 out: the decay rate α of the joint LMI
         # (without poles1/poles2), and how smojax synthesized the recorded gains (written by smojax)
         "alpha": ("float", None, _pos),
+        # rows of C a sensor could measure (combinations of states), tried by the sensor advice of
+        # `smojax design` (smojax/model/sensor_sets.py) when no decoupling works
+        "candidate_outputs": ("matrix", None, None),
         "synthesized": ("str", None, None),
     },
     "sweep": {"*": ("any", None, None)},  # validated by smojax.config.study and smojax.study.compare

@@ -62,7 +62,8 @@ def sensor_sets(m: dict, states, outputs, candidates=None, disturbance=None) -> 
     direction = disturbance_direction(disturbance, q)
     states, outputs = list(states), list(outputs)
     rows = [(np.eye(n)[i], states[i]) for i in range(n)]
-    rows += [(np.asarray(r, float), f"{combination(r, states)} (candidate)") for r in (candidates or [])]
+    rows += [(np.asarray(r, float), combination(r, states)) for r in (candidates or [])]
+    named = {id(r): "candidate " + nm for r, nm in rows[n:]}
     measured = lambda r: any(np.allclose(r / np.abs(r).max(), c / np.abs(c).max()) for c in C)  # noqa: E731
     tried = []
     for r, name in rows:
@@ -72,9 +73,9 @@ def sensor_sets(m: dict, states, outputs, candidates=None, disturbance=None) -> 
             Cn = C.copy()
             Cn[j] = r
             outs = outputs[:j] + [name] + outputs[j + 1:]
-            tried.append((f"replace {outputs[j]} by {name}", outs, Cn))
+            tried.append((f"replace {outputs[j]} by {named.get(id(r), name)}", outs, Cn))
         if p + 1 < n:
-            tried.append((f"add {name}", outputs + [name], np.vstack([C, r])))
+            tried.append((f"add {named.get(id(r), name)}", outputs + [name], np.vstack([C, r])))
     out = []
     for label, outs, Cn in tried:
         ok, why = family_holds(dict(m, C=Cn), states, outs, direction)

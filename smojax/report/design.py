@@ -59,7 +59,7 @@ def sensor_lines(sets: list) -> list[str]:
         out += [f"  admissible with: {x['label']} → y = [{', '.join(x['outputs'])}] ({x['why']})" for x in good]
     else:
         out.append("  none of them makes the plant admissible: no set of measured states does"
-                   + ("" if any("(candidate)" in x["label"] for x in sets) else
+                   + ("" if any("candidate " in x["label"] for x in sets) else
                       "; [design] candidate_outputs = [[…]] tries combinations a sensor could measure"))
     out += [f"  rejected: {x['label']}: {x['why']}" for x in sets if not x["ok"]]
     return out + [""]
@@ -134,7 +134,9 @@ def render(r) -> str:
         w = ", ".join(c.name for c in r.warnings)
         out.append("Verdict: admissible" + (f"; sufficient conditions not met (warnings): {w}" if w else ""))
     else:
+        fix = [x["label"] for x in (getattr(r, "sensors", None) or []) if x["ok"]]
         out.append("Verdict: INADMISSIBLE: " + "; ".join(c.name for c in r.failures) +
+                   (f" (for every decoupling; outputs that fix it: {'; '.join(fix)})" if fix else "") +
                    ". smojax run/sweep refuse it unless --force.")
     return "\n".join(out)
 

@@ -1,0 +1,31 @@
+"""The Python API for your own plant: run_plant and study_plant (smojax.study.own_plant)."""
+import numpy as np
+import pytest
+
+from smojax import Plant
+from smojax.model.system import AssumptionError
+from smojax.study.own_plant import plant_config, run_plant
+
+# Example 6.1's linear part, with names: x0, xhat0 and the disturbance are left to their defaults
+PLANT = Plant(name="api_plant", A=[[0, 1, -0.9], [4.9, -2, 1], [-0.1, 0, -1]], B=[[1], [1], [1]],
+              C=[[0, 1, 0], [0, 0, 1]], D=[[0], [1], [1]], E=[5, 1, -14], states=("a", "b", "c"),
+              outputs=("b", "c"))
+
+GAINS = {"observer.L1": [[6], [8]], "observer.L2": [[1]], "observer.F1": [[1]], "observer.F2": [[-7]],
+         "design.gamma3": 0.0, "design.gamma4": 0.0}  # Example 6.1's: nothing to synthesize
+
+
+def test_run_plant_returns_metrics_and_a_trace_with_defaults_filled():
+    r = run_plant(PLANT, {"fault.kind": "step", "fault.t0": 0.01, "solver.t_final": 0.1, "metrics.t_eval": 0.05,
+                          "output.record_dt": 0.0, "input.K": [[15, 0]], **GAINS})
+    assert set(r.metrics) >= {"rms_error", "max_error", "diverged"} and not r.metrics["diverged"]
+    assert len(r.trace) == 100 and {"t", "fault", "fault_hat"} <= set(r.trace.columns)
+    assert np.all(np.isfinite(r.trace["fault_hat"]))
+    cfg = plant_config(PLANT)
+    assert cfg["plant"]["x0"] == [0.0] * 3 and cfg["name"] == "api_plant"
+
+
+def test_run_plant_refuses_an_inadmissible_plant():
+    bad = PLANT.replace(name="api_bad", E=[1, 0, 0])   # the fault misses the measured states: C̄11Ē1 = 0
+    with pytest.raises(AssumptionError, match="inadmissible"):
+        run_plant(bad, {"solver.t_final": 0.1, "metrics.t_eval": 0.05})
