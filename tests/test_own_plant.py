@@ -29,3 +29,24 @@ def test_run_plant_refuses_an_inadmissible_plant():
     bad = PLANT.replace(name="api_bad", E=[1, 0, 0])   # the fault misses the measured states: C̄11Ē1 = 0
     with pytest.raises(AssumptionError, match="inadmissible"):
         run_plant(bad, {"solver.t_final": 0.1, "metrics.t_eval": 0.05})
+
+
+def test_state_names_and_units_label_the_run_figures():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import pandas as pd
+
+    from smojax.report import plots
+
+    t = np.linspace(0, 1, 5)
+    df = pd.DataFrame({"t": t, **{f"x{i}{s}": t for i in (1, 2) for s in ("", "_hat")}})
+    names, units = ("i", "omega_m"), ("A", "rad/s")
+    fig = plots.plot_state(df, 2, names=names, units=units)
+    assert fig.axes[0].get_ylabel() == "$x_{2}$ (omega_m) [rad/s]"
+    fig = plots.plot_state_error(df, 1, names=names, units=units)
+    assert "(i) [A]" in fig.axes[0].get_ylabel()
+    p = PLANT.replace(units=("m", "m/s", ""))
+    assert p.describe()["units"] == ["m", "m/s", ""]
+    with pytest.raises(Exception, match="one unit per state"):
+        PLANT.replace(units=("m",)).check()

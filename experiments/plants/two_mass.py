@@ -71,6 +71,7 @@ plant = Plant(
     params=PARAMS,
     states=STATES,
     outputs=("i", "omega_l"),
+    units=UNITS,
 )
 
 torque_fault = Plant(
@@ -81,4 +82,5 @@ torque_fault = Plant(
     params=PARAMS,
     states=STATES,
     outputs=("omega_m", "omega_l"),
+    units=UNITS,
 )

@@ -15,7 +15,8 @@ style of python-control's `nlsys`:
   the nominal ones.
 * `u(t, y, params)` optionally replaces the config's `[input]` law; it is called with the nominal
   parameters (a controller knows the nominal plant only).
-* `states` and `outputs` name the signals in tables and reports; `doc` describes the plant.
+* `states` and `outputs` name the signals in tables and reports, `units` (one per state, e.g.
+  "rad/s") label the figures' axes; `doc` describes the plant.
 
 What the engine (`smojax.dynamics.simulate`) uses, for one sample: `build(params)` (A…E with jnp, traced
 with the sample's parameters), `nonlinearity(t, x, u, params)`, `params` (the nominal
@@ -97,13 +98,14 @@ class Plant:
     params: Mapping[str, float] = field(default_factory=dict)
     states: tuple = ()
     outputs: tuple = ()
+    units: tuple = ()
     u: Callable | None = None
     matrices_fn: Callable | None = None
     doc: str = ""
     source: str = ""   # where it was defined (a file, or "smojax.model.examples"), for messages and reports
 
     def __init__(self, name, A=None, B=None, C=None, D=None, E=None, f=None, params=None, states=(),
-                 outputs=(), u=None, matrices=None, doc="", source=""):
+                 outputs=(), u=None, matrices=None, doc="", source="", units=()):
         if matrices is not None and not callable(matrices):
             raise PlantError(f"plant {name!r}: matrices= must be a function params -> {{'A': …, 'E': …}}, "
                              f"got {type(matrices).__name__}; give constant matrices as A=…, B=…")
@@ -120,6 +122,7 @@ class Plant:
         set_(self, "params", {str(k): v for k, v in dict(params or {}).items()})
         set_(self, "states", tuple(states))
         set_(self, "outputs", tuple(outputs))
+        set_(self, "units", tuple(str(x) for x in units))
         set_(self, "u", u)
         set_(self, "matrices_fn", matrices)
         set_(self, "doc", inspect.cleandoc(doc) if doc else "")
@@ -142,7 +145,7 @@ class Plant:
 
     def replace(self, **kw) -> "Plant":
         cur = dict(name=self.name, **{k: getattr(self, k) for k in MATRICES}, f=self.f, params=self.params,
-                   states=self.states, outputs=self.outputs, u=self.u, matrices=self.matrices_fn,
+                   states=self.states, outputs=self.outputs, units=self.units, u=self.u, matrices=self.matrices_fn,
                    doc=self.doc, source=self.source)
         cur.update(kw)
         return Plant(**cur)
@@ -232,6 +235,9 @@ class Plant:
         if self.states and len(self.states) != n:
             raise PlantError(f"plant {self.name!r}{self._from()}: states names {len(self.states)} signal(s) "
                              f"{list(self.states)} but A is {n}×{n}; give one name per state")
+        if self.units and len(self.units) != n:
+            raise PlantError(f"plant {self.name!r}{self._from()}: units gives {len(self.units)} unit(s) "
+                             f"{list(self.units)} but A is {n}×{n}; give one unit per state (\"\" for none)")
         if self.outputs and len(self.outputs) != p:
             raise PlantError(f"plant {self.name!r}{self._from()}: outputs names {len(self.outputs)} signal(s) "
                              f"{list(self.outputs)} but C has {p} rows; give one name per output")
@@ -287,7 +293,7 @@ class Plant:
         n, p = m["A"].shape[0], m["C"].shape[0]
         return dict(name=self.name, doc=self.doc, source=self.source,
                     states=list(self.states) or [f"x{i + 1}" for i in range(n)],
-                    outputs=list(self.outputs) or [f"y{i + 1}" for i in range(p)],
+                    outputs=list(self.outputs) or [f"y{i + 1}" for i in range(p)], units=list(self.units),
                     params=dict(m["params"]), nonlinear=self.f is not None, own_input=self.own_input)
 
 

@@ -258,7 +258,7 @@ def compare_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Do
 
     doc.h(2, "Study")
     laws = meta.get("laws") or {}
-    doc.items(describe_system(cfg))
+    doc.items(describe_system(cfg, meta))  # the plant by name, from meta.json's record
     doc.p(f"The compared `{key}` and each {noun}'s `[sweep.variant.<{noun}>.set]` keys replace those of the "
           "configuration above.")
     doc.p(f"**{plural[0].upper() + plural[1:]}** and the settings each is simulated at (its own grid), on identical "

@@ -52,9 +52,12 @@ def save_png(fig, path, dpi: int = DPI, colors: int = 256) -> Path:
     return path
 
 
-def _state_label(i, names=None):
-    sym = f"$x_{{{i}}}$"
-    return f"{sym} ({names[i - 1]})" if names and len(names) >= i else sym
+def _state_label(i, names=None, units=None, sym=None):
+    """'$x_i$ (name) [unit]': the plant's name and unit of state i where it gives them."""
+    sym = sym or f"$x_{{{i}}}$"
+    name = f" ({names[i - 1]})" if names and len(names) >= i else ""
+    unit = f" [{units[i - 1]}]" if units and len(units) >= i and units[i - 1] else ""
+    return sym + name + unit
 
 
 def _shade_window(ax, window):
@@ -62,24 +65,24 @@ def _shade_window(ax, window):
         ax.axvspan(*window, color="tab:orange", alpha=0.08, lw=0, label="metric window W")
 
 
-def plot_state(df, i, ax=None, names=None):
+def plot_state(df, i, ax=None, names=None, units=None):
     """State x_i (solid) and its estimate x̂_i = (T⁻¹ẑ)_i (dotted), as Figures 1–3."""
     fig, ax = _ax(ax)
     ax.plot(df["t"], df[f"x{i}"], **TRUE, label=f"$x_{{{i}}}$")
     ax.plot(df["t"], df[f"x{i}_hat"], **ESTIMATE, label=f"$\\hat x_{{{i}}}$")
-    ax.set(xlabel="time t [s]", ylabel=_state_label(i, names),
+    ax.set(xlabel="time t [s]", ylabel=_state_label(i, names, units),
            title=f"state $x_{{{i}}}$ (solid) and its estimate $\\hat x_{{{i}}}$ (dotted)")
     ax.legend(loc="best")
     return fig
 
 
-def plot_state_error(df, i, ax=None, names=None):
+def plot_state_error(df, i, ax=None, names=None, units=None):
     """Estimation error x̂_i − x_i, as Figures 4–6."""
     fig, ax = _ax(ax)
     e = df[f"x{i}_hat"] - df[f"x{i}"]
     ax.plot(df["t"], e, **ERROR)
     ax.axhline(0.0, color="0.5", lw=0.6)
-    ax.set(xlabel="time t [s]", ylabel=f"$\\hat x_{{{i}}} - x_{{{i}}}$",
+    ax.set(xlabel="time t [s]", ylabel=_state_label(i, names, units, sym=f"$\\hat x_{{{i}}} - x_{{{i}}}$"),
            title=f"estimation error of {_state_label(i, names)}")
     return fig
 
@@ -159,7 +162,7 @@ RUN_FIGURES = {
 
 
 def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | None = None,
-                window: tuple[float, float] | None = None, names=None, dpi: int = DPI) -> list[str]:
+                window: tuple[float, float] | None = None, names=None, units=None, dpi: int = DPI) -> list[str]:
     """Write every run figure as PNG into `outdir`; returns the file names, in reading order.
 
     df: the trace; band: the σ₁ reach band (metrics.band_rel·δ₃); title: a suptitle (the run's name);
@@ -168,9 +171,9 @@ def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | N
     outdir = Path(outdir)
     figs = {}
     for i in range(1, n_states(df) + 1):
-        figs[f"state_x{i}.png"] = plot_state(df, i, names=names)
+        figs[f"state_x{i}.png"] = plot_state(df, i, names=names, units=units)
     for i in range(1, n_states(df) + 1):
-        figs[f"state_error_x{i}.png"] = plot_state_error(df, i, names=names)
+        figs[f"state_error_x{i}.png"] = plot_state_error(df, i, names=names, units=units)
     figs["fault.png"] = plot_fault(df, t0=t0)
     figs["fault_error.png"] = plot_fault_error(df, window=window)
     if "sigma1" in df:

@@ -61,7 +61,7 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
         t_end = config_value(cfg, "metrics.t_end") or config_value(cfg, "solver.t_final") or float(df["t"].max())
         window = (t_eval, t_end) if t_eval is not None else None
         names = plots.run_figures(df, path, band=band, title=name, t0=config_value(cfg, "fault.t0"),
-                                  window=window, names=_state_names(cfg), dpi=dpi)
+                                  window=window, names=_state_names(cfg), units=_state_units(meta), dpi=dpi)
         n = plots.n_states(df)
         paper = _paper_figures(cfg)
         caps = {f"state_x{i}.png": f"State x{_sub(i)} (solid) and its estimate x̂{_sub(i)} (dotted)"
@@ -98,6 +98,11 @@ def _state_names(cfg: dict):
         return tuple(PLANTS[resolved["system"]["kind"]].make(resolved["system"]).state_names) or None
     except Exception:  # noqa: BLE001  (an old or partial config.toml: x1, x2, … as before)
         return None
+
+
+def _state_units(meta: dict):
+    """The states' units as meta.json's plant record gives them (`Plant(units=…)`), else None."""
+    return tuple((meta.get("plant") or {}).get("units") or ()) or None
 
 
 def _paper_figures(cfg: dict) -> dict:

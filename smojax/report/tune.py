@@ -123,7 +123,7 @@ def tune_report(f: Folder, dpi: int, chatter_limit: float | None = None) -> tupl
     doc.blocks.append(("p", "```toml\n" + toml_block(res["tuned"], cfg) + "\n```"))
 
     doc.h(2, "Set-up")
-    doc.items(describe_system(cfg))
+    doc.items(describe_system(cfg, f.meta))  # the plant by name, from meta.json's record
     doc.items([f"**Objective**: mean `{res['objective']}` over the batch"
                + (f" + {fmt(res['chatter_weight'])} × mean chatter_tv" if res["chatter_weight"] else "")
                + (f" + {fmt(res['penalty'])} × max(0, mean chatter_tv / {fmt(res['chatter_limit'])} − 1)²"
