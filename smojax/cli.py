@@ -58,8 +58,9 @@ def cmd_run(args) -> int:
     _jax_setup()
     from smojax.study.run import run
 
-    _admissible(cfg, args.force)
-    res = run(cfg, out, overwrite=args.overwrite, finish=_report(args), check_convergence=args.check_convergence)
+    warnings = _admissible(cfg, args.force)
+    res = run(cfg, out, overwrite=args.overwrite, finish=_report(args), check_convergence=args.check_convergence,
+              warnings=warnings)
     print(f"{cfg['name']}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
           f"run {res.meta['run_seconds']:.2f} s)")
     conv = res.metrics.get("convergence")
@@ -110,15 +111,16 @@ def cmd_sweep(args) -> int:
                            extra=_launcher_flags(args) if args.distributed else ())
     try:
         hint = f"Chunks finished so far are kept in {out}/chunks; resume with: {again}"
-        _admissible(cfg, args.force)
+        warnings = _admissible(cfg, args.force)
         if is_comparison(cfg):
             run_compare(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
-                        dtype=args.dtype, resume_command=again)
+                        dtype=args.dtype, resume_command=again, warnings=warnings)
             if lead and _report(args):
                 make_report(out)
         else:
             run_sweep(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
-                      dtype=args.dtype, resume_command=again, finish=_report(args) if lead else None)
+                      dtype=args.dtype, resume_command=again, finish=_report(args) if lead else None,
+                      warnings=warnings)
         if lead:
             print(_where(args, out))
     except BaseException as exc:
@@ -195,8 +197,8 @@ def cmd_tune(args) -> int:
     from smojax.report.tune import toml_block
     from smojax.study.tune import tune
 
-    _admissible(cfg, args.force)
-    res = tune(cfg, out, overwrite=args.overwrite, finish=_report(args))
+    warnings = _admissible(cfg, args.force)
+    res = tune(cfg, out, overwrite=args.overwrite, finish=_report(args), warnings=warnings)
     v = res["runs"][res["best_run"]]["validation"]
     print(f"{cfg['name']}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
           f"rms_error {v['rms_error']:.4g}, chatter_tv {v['chatter_tv']:.4g} 1/s  ({res['tune_seconds']:.1f} s)")
@@ -235,11 +237,12 @@ def _report(args):
     return make_report
 
 
-def _admissible(cfg, force: bool) -> None:
-    """Run the design checks first; refuse an inadmissible design unless --force."""
+def _admissible(cfg, force: bool) -> list[str]:
+    """Run the design checks first; refuse an inadmissible design unless --force. Returns the pre-run
+    warnings it printed (meta.json records them)."""
     from smojax.study.checks import admissibility
 
-    admissibility(cfg, force=force, stream=sys.stderr)
+    return admissibility(cfg, force=force, stream=sys.stderr).prerun_warnings
 
 
 def _positive_int(text: str) -> int:

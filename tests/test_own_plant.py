@@ -1,4 +1,6 @@
 """The Python API for your own plant: run_plant and study_plant (smojax.study.own_plant)."""
+import io
+
 import numpy as np
 import pytest
 
@@ -16,8 +18,13 @@ GAINS = {"observer.L1": [[6], [8]], "observer.L2": [[1]], "observer.F1": [[1]], 
 
 
 def test_run_plant_returns_metrics_and_a_trace_with_defaults_filled():
+    printed = io.StringIO()
     r = run_plant(PLANT, {"fault.kind": "step", "fault.t0": 0.01, "solver.t_final": 0.1, "metrics.t_eval": 0.05,
-                          "output.record_dt": 0.0, "input.K": [[15, 0]], **GAINS})
+                          "output.record_dt": 0.0, "input.K": [[15, 0]], "observer.rho1": 0.5, **GAINS},
+                  stream=printed)
+    # the pre-run warnings are printed once each and kept in meta.json (ρ1 = 0.5 < γ2 = 1: (4.12) fails)
+    lines = [ln[len("warning: "):] for ln in printed.getvalue().splitlines() if ln.startswith("warning: ")]
+    assert lines and lines == r.meta["warnings"] and any("(4.12)" in w for w in lines)
     assert set(r.metrics) >= {"rms_error", "max_error", "diverged"} and not r.metrics["diverged"]
     assert len(r.trace) == 100 and {"t", "fault", "fault_hat"} <= set(r.trace.columns)
     assert np.all(np.isfinite(r.trace["fault_hat"]))

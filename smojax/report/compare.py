@@ -195,6 +195,8 @@ def compare_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Do
     name = study_name(f)
     title = f"{Noun} comparison {name}"
     doc.h(1, title)
+    for w in (meta or {}).get("warnings") or []:
+        doc.warn(str(w))  # the pre-run warnings, under the title
     summary = pd.read_csv(path / "summary.csv") if (path / "summary.csv").is_file() else None
     for fig_name in (*COMPARE_FIGURES, "within_reference.csv"):
         (path / fig_name).unlink(missing_ok=True)

@@ -31,6 +31,8 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
     doc.h(1, f"Run {name}")
     metrics, df = read_run_tables(f)
     doc.answer(implementation(cfg) + " " + verdict((metrics or {}).get("convergence")))
+    for w in meta.get("warnings") or ([meta["warning"]] if meta.get("warning") else []):
+        doc.warn(str(w))  # the pre-run warnings, under the headline
     describe_study(doc, f)
     doc.h(2, "Study")
     doc.p("A single scenario of the sliding-mode fault-reconstruction observer (no parameter is varied).")
@@ -41,8 +43,6 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
         f"**Versions**: {versions(meta)}.",
         f"**Timings**: compile {seconds(meta.get('compile_seconds'))}, run {seconds(meta.get('run_seconds'))}.",
     ])
-    if meta.get("warning"):
-        doc.warn(str(meta["warning"]))
 
     missing_section(doc, f, META_RUN)
 

@@ -176,6 +176,8 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
                      "grid point is known to be converged.")
     _sweep_figures(body, summary, samples, grid_keys, scales, meta, cfg, chatter_limit, path, dpi, tol)
     doc.answer(headline + " " + implementation(cfg))
+    for w in (f.meta or {}).get("warnings") or []:
+        doc.warn(str(w))  # the pre-run warnings, under the headline
     doc.blocks += body.blocks
     missing_section(doc, f, META_SWEEP)
     _setup(doc, f, summary, samples, grid_keys, scales, n_rows)

@@ -111,6 +111,8 @@ def tune_report(f: Folder, dpi: int, chatter_limit: float | None = None) -> tupl
             f"{fmt(v['rms_error'])}, chatter_tv {fmt(v['chatter_tv'])}/s, after {res['steps']} steps "
             f"in {fmt(res['tune_seconds'])} s.")
     doc.p(head)
+    for w in (f.meta or {}).get("warnings") or []:
+        doc.warn(str(w))  # the pre-run warnings, under the headline
     doc.p(implementation(cfg) + " " + verdict(None))
     if "map" in res:
         m = res["map"]

@@ -105,6 +105,7 @@ class DesignReport:
     search: dict = field(default_factory=dict)    # the search of the family of decouplings (`decoupling.search`)
     sensors: list = field(default_factory=list)   # output sets tried where no decoupling works (`sensor_sets`)
     super_twisting: dict = field(default_factory=dict)  # proposed k1, k2 where the config leaves them out
+    step_warning: str | None = None  # the step-size / noise warning of the run (`Experiment.warning`)
 
     @property
     def failures(self) -> list:
@@ -118,6 +119,14 @@ class DesignReport:
     @property
     def admissible(self) -> bool:
         return not self.failures
+
+    @property
+    def prerun_warnings(self) -> list[str]:
+        """What `smojax run`, `sweep`, `compare` and `tune` print before computing, and record in
+        meta.json's `warnings`: each failed sufficient condition, then the step-size / noise warning."""
+        out = [f"{c.name} fails (sufficient condition only, the run goes on): {c.detail}" for c in self.warnings
+               if c.name != "explicit-scheme stability"]
+        return out + ([self.step_warning] if self.step_warning else [])
 
     def check(self, name: str) -> Check:
         for c in self.checks:
@@ -960,6 +969,7 @@ def check_design(cfg: dict) -> DesignReport:
         checks += super_twisting_checks(design, dec, rates)
     report.stability = stability_table(design, dec, sol["scheme"], sol["dt"])
     checks += stability_checks(design, dec, sol["scheme"], sol["dt"])
+    report.step_warning = exp.warning()
     return report
 
 
@@ -967,8 +977,8 @@ def admissibility(cfg: dict, force: bool = False, stream=sys.stderr) -> DesignRe
     """Refuse an inadmissible design before `smojax run`/`sweep` (see the module docstring).
 
     Raises AssumptionError listing the failing checks, unless force: then it warns and returns.
-    Failed sufficient conditions are printed as warnings (the stability limit is left to `run`,
-    which prints it itself).
+    The pre-run warnings (`DesignReport.prerun_warnings`: failed sufficient conditions, the
+    step-size / noise warning) are printed; the workflows record them in meta.json.
     """
     report = check_design(cfg)
     if not report.admissible:
@@ -977,8 +987,6 @@ def admissibility(cfg: dict, force: bool = False, stream=sys.stderr) -> DesignRe
             raise AssumptionError(f"inadmissible design ({why}). Fix the design (see `smojax design`), "
                                   "or pass --force to run it anyway.")
         print(f"warning: inadmissible design, running anyway (--force): {why}", file=stream)
-    for c in report.warnings:
-        if c.name != "explicit-scheme stability":
-            print(f"warning: {c.name} fails (sufficient condition only, the run goes on): {c.detail}",
-                  file=stream)
+    for w in report.prerun_warnings:
+        print(f"warning: {w}", file=stream)
     return report

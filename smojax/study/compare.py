@@ -220,7 +220,7 @@ def combine(laws: dict[str, dict], sweeps: dict, key: str = COMPARE_KEY) -> tupl
 
 def run_compare(cfg: dict, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
                 dtype: str | None = None, resume_command: str | None = None, progress: bool = True,
-                stream=sys.stderr) -> CompareResult:
+                stream=sys.stderr, warnings: list[str] | None = None) -> CompareResult:
     """Run (or finish, with `resume`) every law's study of the comparison `cfg` into `out`, then
     write the stacked tables. In a multi-process run every process calls this; process 0 writes."""
     out = Path(out)
@@ -239,14 +239,15 @@ def run_compare(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fa
         results.write_config(out, cfg)
     try:
         return _run_laws(cfg, laws, key, out, final, staging, lead, resume, chunk_size, dtype, resume_command,
-                         progress, stream)
+                         progress, stream, warnings)
     except BaseException:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
         raise
 
 
-def _run_laws(cfg, laws, key, out, final, staging, lead, resume, chunk_size, dtype, resume_command, progress, stream):
+def _run_laws(cfg, laws, key, out, final, staging, lead, resume, chunk_size, dtype, resume_command, progress, stream,
+              warnings=None):
     sweeps = {}
     for law, law_cfg in laws.items():
         d = law_dir(out, law)
@@ -266,6 +267,7 @@ def _run_laws(cfg, laws, key, out, final, staging, lead, resume, chunk_size, dty
                 for law, r in sweeps.items()}
     first = next(iter(sweeps.values())).meta
     meta = results.meta(cfg, dtype=first.get("dtype"), kind="compare", compared=key, scheme=cfg["solver"]["scheme"],
+                        warnings=list(warnings or []),
                         dt=cfg["solver"]["dt"], t_final=cfg["solver"]["t_final"], steps=first.get("steps"),
                         laws=law_meta,
                         common_grid={k: first["grid"][k] for k in common},

@@ -43,8 +43,8 @@ def run_plant(plant: Plant, overrides: dict | None = None, force: bool = False, 
     from smojax.study.run import run
 
     cfg = plant_config(plant, overrides)
-    admissibility(cfg, force=force, stream=sys.stderr if stream is None else stream)
-    return run(cfg, out=None if out is None else Path(out), stream=stream)
+    report = admissibility(cfg, force=force, stream=sys.stderr if stream is None else stream)
+    return run(cfg, out=None if out is None else Path(out), stream=stream, warnings=report.prerun_warnings)
 
 
 def study_plant(plant: Plant, overrides: dict, out: str | Path, force: bool = False, progress: bool = False,
@@ -56,5 +56,5 @@ def study_plant(plant: Plant, overrides: dict, out: str | Path, force: bool = Fa
     from smojax.study.sweep import run_sweep
 
     cfg = plant_config(plant, overrides)
-    admissibility(cfg, force=force, stream=sys.stderr if stream is None else stream)
-    return run_sweep(cfg, Path(out), progress=progress, stream=stream)
+    report = admissibility(cfg, force=force, stream=sys.stderr if stream is None else stream)
+    return run_sweep(cfg, Path(out), progress=progress, stream=stream, warnings=report.prerun_warnings)

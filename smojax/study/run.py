@@ -64,25 +64,28 @@ def simulate_run(exp: Experiment):
 
 
 def run(cfg: dict, out: Path | None, overwrite: bool = False, finish: Callable[[Path], object] | None = None,
-        stream=None, check_convergence: bool = False) -> RunResult:
+        stream=None, check_convergence: bool = False, warnings: list[str] | None = None) -> RunResult:
     """Run one scenario and write its results folder (config.toml, meta.json, trace.parquet,
     metrics.json, and what `finish(folder)` adds: the CLI passes the report). Everything is checked before anything
     is written; the folder appears complete or not at all. `check_convergence` reruns the metrics at
-    dt/2 and dt/4 (smojax/study/convergence.py) and adds metrics.json's "convergence"."""
+    dt/2 and dt/4 (smojax/study/convergence.py) and adds metrics.json's "convergence". `warnings`: the
+    pre-run warnings already printed (`checks.admissibility`), recorded in meta.json; without them the
+    step-size / noise warning is printed here and recorded."""
     stream = sys.stderr if stream is None else stream
     exp = Experiment(cfg)
     exp.design  # builds system, decoupling and design: bad input fails here
     if out is not None:
         results.check_target(Path(out), overwrite=overwrite)  # refused or read-only: before simulating
     warn = exp.warning()
-    if warn:
+    if warn and warnings is None:
         print(f"warning: {warn}", file=stream)
     metrics, df, timing = simulate_run(exp)
     if check_convergence:
         from smojax.study.convergence import check
 
         metrics["convergence"] = check(cfg, metrics)
-    meta = results.meta(cfg, dtype="float64", kind="run", scheme=cfg["solver"]["scheme"], warning=warn, **timing)
+    meta = results.meta(cfg, dtype="float64", kind="run", scheme=cfg["solver"]["scheme"], warning=warn,
+                        warnings=list(warnings) if warnings is not None else ([warn] if warn else []), **timing)
     if out is not None:
         out = Path(out)
         results.check_target(out, overwrite=overwrite)  # again: the folder may have changed meanwhile

@@ -67,7 +67,7 @@ class SweepResult:
 def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
               dtype: str | None = None, resume_command: str | None = None, devices=None, progress: bool = True,
               on_chunk: Callable[[int], None] | None = None, finish: Callable[[Path], object] | None = None,
-              stream=None) -> SweepResult:
+              stream=None, warnings: list[str] | None = None) -> SweepResult:
     """Run (or finish, with `resume`) the study of `cfg` into the results folder `out`.
 
     Every finished chunk is in out/chunks before the next one is awaited, and meta.json is brought up
@@ -79,7 +79,8 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
     old study is untouched. `on_chunk(c)` is called after chunk c is written (tests use it to
     interrupt a study); with `progress`, a tqdm bar on `stream` shows samples/s and the ETA, and a
     last line says what this call computed. `finish(folder)`: called on the complete folder before it is final (the CLI draws the report).
-    `devices`: default jax.devices().
+    `devices`: default jax.devices(). `warnings`: the pre-run warnings (`checks.admissibility`), recorded
+    in meta.json.
 
     In a multi-process run (`smojax.engine.distributed`) every process calls this; the chunks' samples are
     sharded over all processes' devices, and only process 0 touches `out` (it decides which chunks
@@ -134,7 +135,8 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
         if not lead:
             return None
         if not static:
-            static.update(results.meta(p.cfg, dtype=p.dtype, kind="sweep", scheme=p.cfg["solver"]["scheme"]))
+            static.update(results.meta(p.cfg, dtype=p.dtype, kind="sweep", scheme=p.cfg["solver"]["scheme"],
+                                       warnings=list(warnings or [])))
             if engine is not None:
                 static["devices"] = [str(d) for d in engine.runner.devices]
                 static["processes"] = cluster.num_processes

@@ -271,9 +271,10 @@ def _optimiser(spec: TuneSpec, obj: Objective, train):
 
 
 def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
-         finish: Callable[[Path], object] | None = None) -> dict:
+         finish: Callable[[Path], object] | None = None, warnings: list[str] | None = None) -> dict:
     """Run every start of the [tune] table; write tune.json and tune.parquet to `out`, and what
-    `finish(folder)` adds before the folder is final (the CLI: the report)."""
+    `finish(folder)` adds before the folder is final (the CLI: the report). `warnings`: the pre-run
+    warnings (`checks.admissibility`), recorded in meta.json."""
     exp = Experiment(cfg)
     exp.design  # bad input fails here, before anything is written
     base = exp.base_params()
@@ -324,7 +325,7 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
     if grid is not None:  # the summary, and the map itself for the report's figure
         res["map"] = grid["summary"] | {"axes": [a.tolist() for a in grid["axes"]], "objective": grid["J"].tolist()}
     if out is not None:
-        _write(out, cfg, res, pd.DataFrame(rows), finish)
+        _write(out, cfg, res, pd.DataFrame(rows), finish, warnings)
     return res
 
 
@@ -352,7 +353,7 @@ def _map(obj: Objective, spec: TuneSpec, val) -> dict:
         "validation_rms_error": float(rms[a, b]), "seconds": map_s, "simulations": int(n * n * len(val))})
 
 
-def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish) -> None:
+def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish, warnings=None) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = results.make_staging(out)
     try:
@@ -362,7 +363,8 @@ def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish) -> None:
         busy = res["tune_seconds"] + (res["map"]["seconds"] if "map" in res else 0.0)
         results.write_json(staging / "meta.json", results.meta(
             cfg, dtype="float64", kind="tune", scheme=cfg["solver"]["scheme"], steps=res["simulation_steps"],
-            compile_seconds=res["compile_seconds"], run_seconds=max(busy - res["compile_seconds"], 0.0)))
+            compile_seconds=res["compile_seconds"], run_seconds=max(busy - res["compile_seconds"], 0.0),
+            warnings=list(warnings or [])))
         results.write_json(staging / "tune.json", res)
         results.write_parquet(staging / "tune.parquet", path)
         results.publish(staging, out, "tune", finish)
