@@ -22,6 +22,7 @@ import jax
 import numpy as np
 import scipy.linalg as sla
 
+from smojax.model.synthesis import _fmt, zero_dynamics
 from smojax.model.system import AssumptionError, Plant, is_observable, observability_matrix
 
 TOL = 1e-9
@@ -336,11 +337,6 @@ class FamilyError(AssumptionError):
         self.search = search
 
 
-def _fmt(x) -> str:
-    return np.array2string(np.asarray(x), precision=4, suppress_small=True, separator=", ",
-                           max_line_width=10_000).replace("\n", "")
-
-
 def combination(row, names, tol=1e-9) -> str:
     """`row`·(names) as text: 'i', 'θ_l − 2·ω_m'."""
     row = np.asarray(row, float).reshape(-1)
@@ -361,18 +357,6 @@ def _mode_states(x, names, share: float = 0.3) -> list[str]:
     """The states carrying a mode: those with |xᵢ| ≥ share·max |x|."""
     x = np.abs(np.asarray(x).reshape(-1))
     return [nm for v, nm in zip(x, names) if v >= share * x.max()]
-
-
-def _zero_directions(A, e, C):
-    """(zeros, state directions) of (A, e, C) with rank(Ce) = rank(e) (synthesis.invariant_zeros)."""
-    n = A.shape[0]
-    e = e.reshape(-1, 1)
-    Az = (np.eye(n) - e @ np.linalg.pinv(C @ e) @ C) @ A
-    Nz = sla.null_space(observability_matrix(Az, C), rcond=1e-10)
-    if Nz.shape[1] == 0:
-        return np.zeros(0, complex), np.zeros((n, 0))
-    lam, V = np.linalg.eig(Nz.T @ Az @ Nz)
-    return lam, Nz @ V
 
 
 def member_conditions(dec: Decoupled, names=None, outputs=None, direction=None) -> tuple:
@@ -412,7 +396,7 @@ def member_conditions(dec: Decoupled, names=None, outputs=None, direction=None) 
     else:
         out.append(Condition(OBS_1, True, f"observable from v1 = {', '.join(v1)}"))
     if np.linalg.norm(ce) >= TOL * scale:
-        lam, V = _zero_directions(dec.A11, e1, dec.C11)
+        lam, V = zero_dynamics(dec.A11, e1, dec.C11)
         bad = [(z, V[:, k]) for k, z in enumerate(lam) if z.real >= -1e-9]
         zeros = [dict(s=complex(z), states=_mode_states(back(v), names)) for z, v in bad]
         if bad:

@@ -288,11 +288,15 @@ def synthesize(A, C, E, alpha: float = 0.0, ymax: float = 1e4):
 
 
 def invariant_zeros(A, E, C) -> np.ndarray:
-    """Invariant zeros of (A, E, C) for rank(CE) = rank(E) (E one column).
+    """Invariant zeros of (A, E, C) for rank(CE) = rank(E) (E one column), sorted (`zero_dynamics`)."""
+    return np.sort_complex(zero_dynamics(A, E, C)[0])
 
-    With y ≡ 0 the input is fixed to u = −(CE)⁺CAx, so the zero dynamics are ẋ = A_z x,
-    A_z = (I − E(CE)⁺C)A, on the unobservable subspace of (A_z, C); the zeros are its eigenvalues.
-    """
+
+def zero_dynamics(A, E, C) -> tuple[np.ndarray, np.ndarray]:
+    """The invariant zeros of (A, E, C), rank(CE) = rank(E) (E one column), and their state
+    directions (columns). With y ≡ 0 the input is fixed to u = −(CE)⁺CAx, so the zero dynamics are
+    ẋ = A_z x, A_z = (I − E(CE)⁺C)A, on the unobservable subspace of (A_z, C); the zeros are its
+    eigenvalues, the directions its eigenvectors."""
     A = np.atleast_2d(np.asarray(A, dtype=float))
     C = np.atleast_2d(np.asarray(C, dtype=float))
     e = np.asarray(E, float).reshape(-1, 1)
@@ -304,8 +308,9 @@ def invariant_zeros(A, E, C) -> np.ndarray:
     O = obsv(Az, C)
     N = sla.null_space(O, rcond=1e-10)
     if N.shape[1] == 0:
-        return np.zeros(0, dtype=complex)
-    return np.sort_complex(np.linalg.eigvals(N.T @ Az @ N))
+        return np.zeros(0, dtype=complex), np.zeros((n, 0))
+    lam, V = np.linalg.eig(N.T @ Az @ N)
+    return lam, N @ V
 
 
 def necessary_conditions(A, C, E, F=None, A0_given: bool = False, alpha: float = 0.0) -> list[str]:
