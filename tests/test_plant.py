@@ -195,9 +195,11 @@ def test_structural_failures_are_named_in_the_plants_terms(tmp_path):
     e2 = _config(tmp_path, 'kind = "custom"\nA = [[-1.0, 1.0, 0.0], [0.0, -2.0, 1.0], [0.0, 0.0, -3.0]]\n'
                  'B = [[1.0], [1.0], [0.0]]\nC = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]\nD = [[0.0], [0.0], [1.0]]\n'
                  'E = [1.0, 1.0, 0.0]', gains="", name="e2")
-    r = check_design(load_config(e2))
+    r = check_design(load_config(e2, {"system.decoupling": "paper"}))
     c = r.check("Ē2 ≠ 0: the fault reaches the disturbance subsystem")
     assert c.status == FAILS and c.blocking and "does not reach the disturbance subsystem" in c.detail
+    assert "Another decoupling passes" in c.detail   # z2 = x3 + K·x1: the search (the default "auto") passes it
+    assert check_design(load_config(e2)).check("Ē2 ≠ 0: the fault reaches the disturbance subsystem").status != FAILS
     assert "flip the sign" not in " ".join(x.detail for x in r.checks)
     # relative degree two: the fault drives an unmeasured state only
     rd = _config(tmp_path, 'kind = "custom"\nA = [[-1.0, 1.0, 0.0], [0.0, -2.0, 1.0], [0.0, 1.0, -3.0]]\n'

@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from smojax.model import synthesis
-from smojax.model.decoupling import Decoupled, check_assumption_2_1
+from smojax.model.decoupling import (E1_NONZERO, OBS_1, REL_DEGREE, ZEROS_1, Decoupled, FamilyError,
+                                     check_assumption_2_1)
 from smojax.model.sensor_sets import sensor_sets
 from smojax.config.experiment import Experiment
 from smojax.dynamics.observer import Design
@@ -530,6 +531,20 @@ def section_3_checks(dec: Decoupled | None = None, error: AssumptionError | None
                       f"method {dec.method!r}: TD = [0; D̄2], SCT⁻¹ = diag(C̄11, C̄22), Ē1 = {mat(dec.E1)} ≠ 0"),
                 Check("Assumption 4.1", HOLDS, True, "(Ā11, C̄11) and (Ā22, C̄22) are observable")]
     msg = str(error)
+    if isinstance(error, FamilyError):  # no decoupling works: each failing condition under its own name
+        fam = {c.name for c in error.search.family_failures}
+        verdict = error.search.verdict
+        out = [Check("Section 3: decoupling", FAILS if E1_NONZERO in fam else HOLDS, True,
+                     msg if E1_NONZERO in fam else "T, S exist, but no member of the family meets every condition: "
+                     + verdict),
+               Check("Assumption 4.1", FAILS if OBS_1 in fam else HOLDS, True,
+                     msg if OBS_1 in fam else "(Ā11, C̄11) observable for every decoupling; (Ā22, C̄22) too")]
+        if REL_DEGREE in fam:
+            out.append(Check(RELATIVE_DEGREE_1, FAILS, True, "the fault does not act directly on the measured outputs "
+                             f"of the disturbance-free subsystem, for any decoupling: {verdict}"))
+        if ZEROS_1 in fam:
+            out.append(Check("Assumption 4.4, subsystem 1", FAILS, True, verdict))
+        return out
     if msg.startswith("Assumption 4.1"):
         return [Check("Section 3: decoupling", HOLDS, True, "T, S found"), Check("Assumption 4.1", FAILS, True, msg)]
     return [Check("Section 3: decoupling", FAILS, True, msg)]
@@ -896,7 +911,8 @@ def check_design(cfg: dict) -> DesignReport:
         dec = exp.decoupled
     except AssumptionError as exc:
         checks += section_3_checks(error=exc)
-        why = ("needs Assumption 4.1" if report.check("Section 3: decoupling").status == HOLDS
+        why = ("no decoupling meets the structural conditions" if isinstance(exc, FamilyError) else
+               "needs Assumption 4.1" if report.check("Section 3: decoupling").status == HOLDS
                else "needs the decoupling of Section 3")
         done = {c.name for c in checks}
         checks += not_checked([(nm, b) for nm, b in LATER_CHECKS if nm not in done], why)
