@@ -60,13 +60,15 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
         t_eval = config_value(cfg, "metrics.t_eval")
         t_end = config_value(cfg, "metrics.t_end") or config_value(cfg, "solver.t_final") or float(df["t"].max())
         window = (t_eval, t_end) if t_eval is not None else None
+        states = _state_names(cfg)
         names = plots.run_figures(df, path, band=band, title=name, t0=config_value(cfg, "fault.t0"),
-                                  window=window, names=_state_names(cfg), units=_state_units(meta), dpi=dpi)
+                                  window=window, names=states, units=_state_units(meta), dpi=dpi)
         n = plots.n_states(df)
         paper = _paper_figures(cfg)
-        caps = {f"state_x{i}.png": f"State x{_sub(i)} (solid) and its estimate x̂{_sub(i)} (dotted)"
+        own = lambda i: f" ({states[i - 1]})" if states and len(states) >= i else ""  # noqa: E731  the plant's name
+        caps = {f"state_x{i}.png": f"State x{_sub(i)}{own(i)} (solid) and its estimate x̂{_sub(i)} (dotted)"
                 + paper.get(f"state_x{i}", "") + "." for i in range(1, n + 1)}
-        caps.update({f"state_error_x{i}.png": f"Estimation error x̂{_sub(i)} − x{_sub(i)}"
+        caps.update({f"state_error_x{i}.png": f"Estimation error x̂{_sub(i)} − x{_sub(i)}{own(i)}"
                      + paper.get(f"state_error_x{i}", "") + "." for i in range(1, n + 1)})
         caps["fault.png"] = "Fault f_a (solid) and its reconstruction f̂_a (dotted)" + paper.get("fault", "") + "."
         caps["fault_error.png"] = ("Reconstruction error f̂_a − f_a" + paper.get("fault_error", "")
