@@ -65,7 +65,8 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
                                   window=window, names=states, units=_state_units(meta), dpi=dpi)
         n = plots.n_states(df)
         paper = _paper_figures(cfg)
-        own = lambda i: f" ({states[i - 1]})" if states and len(states) >= i else ""  # noqa: E731  the plant's name
+        own = lambda i: (f" ({states[i - 1]})" if states and len(states) >= i  # noqa: E731  the plant's name
+                         and states[i - 1] != f"x{i}" else "")
         caps = {f"state_x{i}.png": f"State x{_sub(i)}{own(i)} (solid) and its estimate x̂{_sub(i)} (dotted)"
                 + paper.get(f"state_x{i}", "") + "." for i in range(1, n + 1)}
         caps.update({f"state_error_x{i}.png": f"Estimation error x̂{_sub(i)} − x{_sub(i)}{own(i)}"
