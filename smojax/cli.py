@@ -8,6 +8,7 @@ do, exit code 2, with nothing written.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shlex
 import sys
@@ -54,6 +55,7 @@ def cmd_run(args) -> int:
 
     cfg = _load(args)
     out = _out(args, cfg)
+    args.hold(results.writer(out))
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
     _jax_setup()
     from smojax.study.run import run
@@ -84,8 +86,12 @@ def _metrics_line(m: dict) -> str:
 
 
 def cmd_sweep(args) -> int:
+    from smojax.engine import store as results
+
     cfg = _load(args)  # before JAX: a config error costs nothing
     out = _out(args, cfg)
+    if args.processes is None and not args.distributed:
+        args.hold(results.writer(out))  # before JAX: a second writer is refused at once
     _jax_setup()
     from smojax.engine import distributed
     from smojax.study.compare import is_comparison, run_compare
@@ -105,6 +111,8 @@ def cmd_sweep(args) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return distributed.EXIT_LOST
     lead = distributed.cluster().is_coordinator
+    if lead and args.distributed:  # the one writer of a multi-process run
+        args.hold(results.writer(out))
     hint = ""
     again = resume_command(out, args.config, args.set, program=program(), chunk_size=args.chunk_size,
                            dtype=args.dtype, force=args.force,
@@ -190,9 +198,11 @@ def cmd_design(args) -> int:
 
 
 def cmd_tune(args) -> int:
+    from smojax.engine import store as results
 
     cfg = _load(args)
     out = _out(args, cfg)
+    args.hold(results.writer(out))
     _jax_setup()
     from smojax.report.tune import toml_block
     from smojax.study.tune import tune
@@ -212,7 +222,10 @@ def cmd_report(args) -> int:
 
     from smojax.registry import ConfigError
 
+    from smojax.engine import store as results
+
     read_folder(args.dir)  # not a results folder: refused before anything is imported or drawn
+    args.hold(results.writer(Path(args.dir)))
     if args.chatter_limit is not None and not args.chatter_limit > 0:
         raise ConfigError(f"--chatter-limit {args.chatter_limit}: must be a number > 0 (chatter_tv per second)")
     _jax_setup()
@@ -338,7 +351,9 @@ def user_errors() -> tuple[type[Exception], ...]:
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     try:
-        return args.func(args)
+        with contextlib.ExitStack() as held:  # what a command holds while it runs: its folder's lock
+            args.hold = held.enter_context
+            return args.func(args)
     except user_errors() as exc:
         # ValueError covers the paper's assumptions (system.AssumptionError)
         print(f"error: {exc}", file=sys.stderr)

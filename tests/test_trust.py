@@ -137,3 +137,108 @@ def test_a_hostile_marker_through_the_cli_is_one_line_exit_2(world, capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "Nothing was deleted" in err
     assert tree(tmp) == before
+
+
+# ---------------------------------------------------------------- one writer per results folder
+
+STUDY = """
+name = "race"
+[system]
+kind = "example_6_1"
+[solver]
+t_final = 0.05
+[metrics]
+t_eval = 0.02
+[sweep]
+n_per_point = 2
+[sweep.random]
+"disturbance.amplitude" = { uniform = [0.5, 1.5], relative = true }
+"""
+
+
+WRITER = """
+import json, sys, time
+from pathlib import Path
+from smojax.engine import store
+out, seed, gate = Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
+(gate / f"ready{seed}").touch()
+while not (gate / "go").exists():  # both processes reach the lock at the same moment
+    time.sleep(0.001)
+try:
+    with store.writer(out):
+        store.claim(out, "sweep", ["meta.json"])
+        store.write_json(out / "meta.json", {"seed": seed})
+        time.sleep(0.5)
+except store.ResultsBusyError as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(2)
+"""
+
+
+def test_two_writers_started_at_once_one_is_refused_naming_the_owner(tmp_path):
+    """Two processes that write one new results folder, started at the same moment: one writes, the
+    other is refused naming the first's process and host."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    procs = [subprocess.Popen([sys.executable, "-c", WRITER, str(out), str(seed), str(tmp_path)], env=env,
+                              stderr=subprocess.PIPE, text=True) for seed in (1, 2)]
+    t_end = time.monotonic() + 60
+    while not all((tmp_path / f"ready{s}").exists() for s in (1, 2)) and time.monotonic() < t_end:
+        time.sleep(0.01)
+    (tmp_path / "go").touch()
+    done = [(p.wait(timeout=60), p.communicate()[1]) for p in procs]
+    assert sorted(rc for rc, _ in done) == [0, 2], done
+    w = [rc for rc, _ in done].index(0)
+    assert f"process {procs[w].pid} on {socket.gethostname()}" in done[1 - w][1]
+    assert json.loads((out / "meta.json").read_text()) == {"seed": w + 1}
+    assert not store.lock_paths(out)[1].exists()  # released
+
+
+def test_a_second_sweep_is_refused_before_anything_is_written(tmp_path):
+    """`smojax sweep` into a folder another process writes: one line naming the owner, exit 2,
+    before JAX is imported and with nothing written."""
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "race.toml"
+    cfg.write_text(STUDY)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    with store.writer(out):
+        r = subprocess.run([sys.executable, "-m", "smojax.cli", "sweep", str(cfg), "--out", str(out)], env=env,
+                           capture_output=True, text=True, timeout=120)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1, r.stderr
+    assert err[0].startswith(f"error: {out} is being written by another smojax: process {os.getpid()} on ")
+    assert not out.exists()
+
+
+def test_a_dead_writers_lock_is_taken_over_with_a_message(tmp_path):
+    """The owner file of a process that died (its flock went with it), and the staging folder it
+    left, are taken over and removed, each with a message."""
+    import io
+    import subprocess
+    import sys
+
+    out = tmp_path / "study"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    lock, owner = store.lock_paths(out)
+    owner.write_text(json.dumps({"pid": dead.pid, "host": "h", "started": "then", "command": ["smojax"]}))
+    left = tmp_path / ".study.staging-abc123"
+    left.mkdir()
+    (left / "meta.json").write_text("{}")
+    err = io.StringIO()
+    with store.writer(out, stream=err):
+        assert json.loads(owner.read_text())["pid"] == os.getpid()
+        with pytest.raises(store.ResultsBusyError, match=f"process {os.getpid()} on"):
+            with store.writer(out, stream=io.StringIO()):
+                pass
+    assert f"left by process {dead.pid} on h" in err.getvalue() and "taking it over" in err.getvalue()
+    assert f"removed {left}" in err.getvalue() and not left.exists()
+    assert not owner.exists()

@@ -1,13 +1,19 @@
 """Results folders (the README's "Results folders"): atomic writes, never a silent overwrite."""
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
 import platform
 import re
+import shutil
+import socket
 import stat
+import sys
 import tempfile
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +23,10 @@ from smojax.config import for_folder, to_toml
 
 class ResultsExistError(FileExistsError):
     pass
+
+
+class ResultsBusyError(ResultsExistError):
+    """Another smojax process is writing the results folder (`writer`)."""
 
 
 class ResultsWriteError(PermissionError):
@@ -312,6 +322,70 @@ def check_target(out: Path, overwrite: bool = False, resume: bool = False, kind:
         if overwrite:
             removal_plan(out)  # a folder whose files cannot be deleted safely: refused before computing
     check_writable(out)
+
+
+# ---------------------------------------------------------------- one writer per results folder
+
+
+def lock_paths(out: Path) -> tuple[Path, Path]:
+    """The lock file beside `out` (held with flock: the kernel lets go of it when its process dies,
+    so a lock is never stale in itself) and the owner file that names who holds it."""
+    out = Path(out)
+    return out.parent / f".{out.name}.lock", out.parent / f".{out.name}.lock.json"
+
+
+def _owner(path: Path, wait: float = 0.0) -> str | None:
+    """'PID N on HOST (since …: command)' from an owner file, waiting up to `wait` s for it to appear
+    (the holder writes it just after it took the lock)."""
+    t_end = time.monotonic() + wait
+    while True:
+        try:
+            o = json.loads(Path(path).read_text())
+            return (f"process {o['pid']} on {o['host']} (since {o['started']}: "
+                    f"{' '.join(map(str, o.get('command', [])))})")
+        except (OSError, ValueError, KeyError, TypeError):
+            if time.monotonic() >= t_end:
+                return None
+            time.sleep(0.05)
+
+
+@contextmanager
+def writer(out: Path, stream=None):
+    """Hold the one-writer lock of the results folder `out` while the block runs.
+
+    A second writer is refused (ResultsBusyError naming the owner). A lock left by a process that
+    died (its owner file is still there, its flock is gone) is taken over, with a message; so are the
+    staging folders beside `out` that it left (`make_staging`): no writer can be using them now."""
+    from filelock import FileLock, Timeout
+
+    stream = sys.stderr if stream is None else stream
+    out = Path(out)
+    check_writable(out.parent)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lock_file, owner_file = lock_paths(out)
+    lock = FileLock(lock_file, timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        who = _owner(owner_file, wait=2.0) or "a process that has not yet said which"
+        raise ResultsBusyError(f"{out} is being written by another smojax: {who}. Wait for it to finish "
+                               "(or stop it), or choose another --out") from None
+    try:
+        dead = _owner(owner_file)
+        if dead is not None:
+            print(f"note: the lock on {out} was left by {dead}, which is no longer running; taking it over",
+                  file=stream)
+        _atomic(owner_file, lambda tmp: Path(tmp).write_text(json.dumps(dict(
+            pid=os.getpid(), host=socket.gethostname(), started=time.strftime("%Y-%m-%d %H:%M:%S %z"),
+            command=sys.argv)) + "\n"), record=False)
+        for old in sorted(out.parent.glob(f".{glob.escape(out.name)}.staging-*")):
+            if old.is_dir() and not old.is_symlink():
+                shutil.rmtree(old)
+                print(f"note: removed {old}, the staging folder of an interrupted run", file=stream)
+        yield
+    finally:
+        owner_file.unlink(missing_ok=True)
+        lock.release()
 
 
 def check_writable(out: Path) -> None:
