@@ -4,7 +4,8 @@ Each file is loaded as a user would load it and shrunk by `tiny`: a short horizo
 grid dimension, one or two samples per grid point, one tuning step. It is written back to TOML
 (plant and plugin files named relative to where it is written, as a results folder's config.toml
 names them), then `smojax run | sweep | tune --no-report` runs it (the reports have tests of their
-own; drawing one per shipped file would cost a minute of the suite). A shipped file that no longer loads or
+own; drawing one per shipped file would cost a minute of the suite); a study runs again on the other
+batching (`solver.batching`: vmap or soa) and must give the same rows to round-off. A shipped file that no longer loads or
 runs fails here, and so does a study that breaks only when its own combination of keys (plant,
 batching, scheme, observer implementation) meets the engine.
 """
@@ -14,12 +15,14 @@ import copy
 import json
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from smojax import registry
 from smojax.cli import main
 from smojax.config import for_folder, load, to_toml
 from smojax.dynamics.injection import INJECTIONS
+from tables import assert_same_table
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 SHIPPED = sorted(p for p in EXPERIMENTS.rglob("*.toml"))
@@ -101,6 +104,11 @@ def test_shipped_experiment_runs_at_a_tiny_size(path, tmp_path):
         m = json.loads((out / "metrics.json").read_text())
         assert not m["diverged"] and m["rms_error"] >= 0
     assert load(out / "config.toml")["solver"]["t_final"] == T_FINAL  # the folder's config reruns
+    if meta["kind"] in ("sweep", "compare"):  # the other batching: the same rows to round-off
+        other = {"vmap": "soa", "soa": "vmap"}[cfg["solver"]["batching"]]
+        again = tmp_path / other
+        assert main(["sweep", str(small), "--out", str(again), "--no-report", "--set", f"solver.batching={other}"]) == 0
+        assert_same_table(pd.read_parquet(again / "samples.parquet"), pd.read_parquet(out / "samples.parquet"))
 
 
 def test_every_kind_of_shipped_file_is_covered():

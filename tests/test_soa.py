@@ -102,3 +102,13 @@ def test_a_study_runs_the_batching_its_config_names():
     assert engine({"solver.batching": "soa"}).runner.batching is soa.BATCHINGS["soa"]
     with pytest.raises(ConfigError, match="solver.batching = 'fast' is not one of 'vmap', 'soa'"):
         load_config("experiments/paper/ex61_fault1.toml", {"solver.batching": "fast"})
+
+
+def test_an_op_on_a_known_element_inside_an_outer_jit():
+    """A small batched value with an element known while tracing (a plant's parameter vector with one
+    parameter drawn per sample and the others fixed), under an elementwise op, when `soa.vmap` is
+    itself traced by `jax.jit` as the study's runner does: the known element is computed at once (it
+    was a TracerArrayConversionError)."""
+    f = lambda x, k: -jnp.stack([x, jnp.asarray(2.0), k]) * x  # noqa: E731
+    xs, k = jnp.arange(3.0), jnp.asarray(1.5)
+    assert_allclose(jax.jit(soa.vmap(f, (0, None)))(xs, k), jax.vmap(f, (0, None))(xs, k), rtol=1e-15)

@@ -164,8 +164,9 @@ def _elementwise(eqn, ins, B):
             if folded is not None:
                 out[idx] = folded
                 continue
-        if all(_concrete(e) for e in els):
-            out[idx] = np.asarray(eqn.primitive.bind(*[jnp.asarray(e) for e in els], **params))
+        if all(_concrete(e) for e in els):  # computed now, even inside an outer jit's trace
+            with jax.ensure_compile_time_eval():
+                out[idx] = np.asarray(eqn.primitive.bind(*[jnp.asarray(e) for e in els], **params))
         else:
             out[idx] = eqn.primitive.bind(*_lanes(els, B), **params)
     return [_wrap(out, out_aval, B)]
