@@ -136,7 +136,7 @@ def test_a_hostile_marker_through_the_cli_is_one_line_exit_2(world, capsys):
     assert main(["run", str(exp), "--out", str(out), "--overwrite"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "Nothing was deleted" in err
-    assert tree(tmp) == before
+    assert {k: v for k, v in tree(tmp).items() if not k.endswith(".lock")} == before  # the lock file stays
 
 
 # ---------------------------------------------------------------- one writer per results folder
