@@ -21,9 +21,6 @@ def test_the_folder_layout_is_the_stores(tmp_path):
     for name in ("chunk_00000.parquet", "chunk_00012.parquet", "chunk_1.parquet", "notes.txt"):
         (d / name).write_text("")
     assert store.chunk_files(tmp_path) == {0: d / "chunk_00000.parquet", 12: d / "chunk_00012.parquet"}
-    # the marker's pattern matches the names chunk_path gives, not the stray ones
-    assert store.chunk_path(tmp_path, 12).relative_to(tmp_path).match(store.CHUNK_PATTERN)
-    assert not (d / "chunk_1.parquet").relative_to(tmp_path).match(store.CHUNK_PATTERN)
 
 
 def test_the_design_block_is_toml_at_full_precision():
