@@ -242,3 +242,51 @@ def test_a_dead_writers_lock_is_taken_over_with_a_message(tmp_path):
     assert f"left by process {dead.pid} on h" in err.getvalue() and "taking it over" in err.getvalue()
     assert f"removed {left}" in err.getvalue() and not left.exists()
     assert not owner.exists()
+
+
+# ---------------------------------------------------------------- checked before anything is written
+
+COMPARE = """
+name = "cmp"
+[system]
+kind = "example_6_1"
+[solver]
+t_final = 0.05
+[metrics]
+t_eval = 0.02
+[sweep]
+n_per_point = 1
+[sweep.compare]
+"observer.injection" = ["smooth", "super_twisting"]
+[sweep.variant.super_twisting.set]
+"observer.k1" = [5.1, 2.2]
+"observer.k2" = [64.0, 74.0]
+[sweep.grid]
+"disturbance.amplitude" = [0.5, 1.0]
+"""
+
+
+GAINS = '[sweep.variant.super_twisting.set]\n"observer.k1" = [5.1, 2.2]\n"observer.k2" = [64.0, 74.0]\n'
+SWEEP = "[sweep]\nn_per_point = 1\n"
+GRID = '"disturbance.amplitude" = [0.5, 1.0]'
+BAD = {  # case: (text of COMPARE, what replaces it, the refusal)
+    "a variant without its gains": (GAINS, "", "needs observer.k1 and observer.k2"),
+    "fraction 0": (SWEEP, SWEEP + "convergence = { fraction = 0 }\n", "fraction' = 0 must be"),
+    "negative tolerance": (SWEEP, SWEEP + "convergence = { fraction = 0.5, tolerance = -0.1 }\n", "tolerance"),
+    "logspace through 0": (GRID, '"disturbance.amplitude" = { logspace = [0.0, 1.0, 2] }', "logspace"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_a_comparison_is_refused_before_anything_is_written(tmp_path, case):
+    """A bad variant (the super-twisting law without its gains, though it comes second), a
+    convergence table out of range, or a logspace through 0, is refused before the folder exists."""
+    from smojax.config import ConfigError, load
+    from smojax.study.compare import run_compare
+
+    old, new, message = BAD[case]
+    f = tmp_path / "cmp.toml"
+    f.write_text(COMPARE.replace(old, new))
+    with pytest.raises(ConfigError, match=message):
+        run_compare(load(f), tmp_path / "out", progress=False)
+    assert sorted(os.listdir(tmp_path)) == ["cmp.toml"]

@@ -53,6 +53,7 @@ from smojax.config.experiment import Experiment
 from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.sampled import DISCRETISATIONS
 from smojax.config.study import parse_study
+from smojax.study.plan import plan
 from smojax.study.sweep import run_sweep
 
 LAW_KEYS = ("grid", "set")
@@ -225,6 +226,8 @@ def run_compare(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fa
     write the stacked tables. In a multi-process run every process calls this; process 0 writes."""
     out = Path(out)
     laws = law_configs(cfg)
+    for law_cfg in laws.values():  # every variant's study checked (`plan`) before anything is written or run
+        plan(law_cfg, chunk_size, dtype)
     key = compared(cfg).key
     lead = distributed.cluster().is_coordinator
     final, staging = out, None
