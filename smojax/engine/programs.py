@@ -109,7 +109,7 @@ def user_sources() -> dict:
 
 
 def _signature(leaves, shardings) -> list:
-    return [[list(np.shape(a)), str(a.dtype), None if s is None else repr(s)] for a, s in zip(leaves, shardings)]
+    return [[str(jax.typeof(a)), None if s is None else repr(s)] for a, s in zip(leaves, shardings)]
 
 
 def program_key(key, in_tree, leaves, shardings, devices) -> str:
@@ -169,7 +169,8 @@ def compile_program(fn: Callable, args: tuple, *, key, in_shardings=None, out_sh
     leaf_sh = _leaf_shardings(in_shardings, args)
     devices = list(devices) if devices is not None else jax.devices()
     path = where / f"{program_key(key, in_tree, leaves, leaf_sh, devices)}.jaxexport"
-    specs = [jax.ShapeDtypeStruct(np.shape(a), a.dtype, sharding=s) for a, s in zip(leaves, leaf_sh)]
+    avals = [jax.typeof(a) for a in leaves]  # a Python number too (weakly typed)
+    specs = [jax.ShapeDtypeStruct(v.shape, v.dtype, weak_type=v.weak_type, sharding=s) for v, s in zip(avals, leaf_sh)]
     flat_shard = dict(shard, **({"in_shardings": tuple(leaf_sh)} if in_shardings is not None else {}))
     found = _read(path)
     if found is None:
@@ -205,7 +206,7 @@ class jit:
 
     def __call__(self, *args):
         leaves, tree = jax.tree.flatten(args)
-        sig = (tree, tuple((np.shape(a), np.result_type(a), getattr(a, "weak_type", False)) for a in leaves))
+        sig = (tree, tuple(map(jax.typeof, leaves)))
         program = self._programs.get(sig)
         if program is None:
             program = self._programs[sig] = compile_program(self.fn, args, key=self.key)

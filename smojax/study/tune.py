@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from smojax.engine import store as results
+from smojax.engine import programs, store as results
 from smojax.numerics import float64
 from smojax.config import ConfigError
 from smojax.registry import check_keys
@@ -210,13 +210,19 @@ def _flat(table: dict, prefix: str = "") -> dict:
 
 
 class Objective:
-    """The batch objective J(u) of the scaled parameters and its gradient, compiled once."""
+    """The batch objective J(u) of the scaled parameters and its gradient, compiled once; with `key`
+    (the resolved config, which determines them) its programs are kept across runs (`engine.programs`)."""
 
-    def __init__(self, exp: Experiment, study: Study, spec: TuneSpec):
+    def __init__(self, exp: Experiment, study: Study, spec: TuneSpec, key=None):
         self.spec, self.study, self.base = spec, study, exp.base_params()
         self.sim = exp.simulator(checkpoint=True)
-        self.loss_and_grad = jax.jit(jax.value_and_grad(self._loss))
-        self.metrics = jax.jit(self._metrics)
+        self.key = key
+        self.loss_and_grad = self.jit(jax.value_and_grad(self._loss), "loss_and_grad")
+        self.metrics = self.jit(self._metrics, "metrics")
+
+    def jit(self, fn, role: str):
+        """jax.jit(fn), or kept across runs under (role, key) where the key is given."""
+        return jax.jit(fn) if self.key is None else programs.jit(fn, key=dict(program=f"tune.{role}", cfg=self.key))
 
     def params_of(self, u, i):
         p = self.study.sample(i, self.base)[1]
@@ -267,7 +273,7 @@ def _optimiser(spec: TuneSpec, obj: Objective, train):
             j, g = vg(u, state=state)
             upd, state = opt.update(g, state, u, value=j, grad=g, value_fn=f)
             return optax.apply_updates(u, upd), state, j
-    return opt, jax.jit(update)
+    return opt, obj.jit(update, f"update.{spec.optimiser}")
 
 
 def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
@@ -287,8 +293,8 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
     val = jnp.arange(spec.train, spec.train + spec.validate)
     rows, runs = [], []
     with float64(), results.CompileClock() as clock:
-        obj = Objective(exp, study, spec)
-        loss = jax.jit(lambda u: obj._loss(u, train))
+        obj = Objective(exp, study, spec, key=cfg)
+        loss = obj.jit(lambda u: obj._loss(u, train), "loss")
         opt, update = _optimiser(spec, obj, train)
         t0 = time.perf_counter()
         for r in range(spec.n_runs):
