@@ -14,13 +14,6 @@ Public API (the CLI `smojax run | sweep | design | report` is built on it):
 Importing smojax changes no JAX setting. The CLI runs in float64 (`jax_enable_x64`); a library user
 who wants float64 turns it on, or scopes it with `jax.enable_x64(True)`.
 """
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("smojax")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
-
 # The names below are imported on first use (PEP 562), so that `import smojax.config` or the CLI's
 # argument and config checks do not import JAX: a mistyped key is refused at once.
 _LAZY = {
@@ -37,7 +30,20 @@ _LAZY = {
 }
 
 
+def _version() -> str:
+    """The installed version (importlib.metadata: 50–500 ms to import, so only when asked)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("smojax")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "0+unknown"
+
+
 def __getattr__(name):
+    if name == "__version__":
+        globals()[name] = _version()
+        return globals()[name]
     where = _LAZY.get(name)
     if where is None:
         raise AttributeError(f"module 'smojax' has no attribute {name!r}")
@@ -50,7 +56,7 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | {"__version__"})
 
 
 __all__ = ["AssumptionError", "ButcherTableau", "Check", "ConfigError", "Decoupled", "Design", "DesignReport",

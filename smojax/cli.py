@@ -268,12 +268,20 @@ def _positive_int(text: str) -> int:
     return n
 
 
-def parser() -> argparse.ArgumentParser:
-    from smojax import __version__
+class _Version(argparse.Action):
+    """--version: the version looked up when asked for (importlib.metadata costs every other command)."""
 
+    def __call__(self, parser, namespace, values, option_string=None):
+        from smojax import __version__
+
+        print(f"smojax {__version__}")
+        parser.exit()
+
+
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="smojax", description="Monte-Carlo robustness studies of sliding-mode "
                                 "fault-reconstruction observers: smojax run | sweep | design | report.")
-    p.add_argument("--version", action="version", version=f"smojax {__version__}")
+    p.add_argument("--version", action=_Version, nargs=0, help="show smojax's version and exit")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp, out=True):
