@@ -73,8 +73,12 @@ def main() -> None:
     bare, failures = [], []
     with tempfile.TemporaryDirectory(prefix="smojax-latency-") as scratch:
         scratch = Path(scratch)
-        for rep in range(a.reps):
+        def bare_jax():
             bare.append(timed(BARE_JAX, HERE, dict(os.environ))[0])
+            print(f"bare jax: {bare[-1]:.2f} s", file=sys.stderr, flush=True)
+
+        for rep in range(a.reps):
+            bare_jax()
             for i, n in enumerate(names):
                 for v, root in versions.items():
                     cache = scratch / f"cache-{v}-{rep}-{i}"
@@ -88,7 +92,7 @@ def main() -> None:
                         print(f"rep {rep + 1} {v:6s} {c} {n}: {s:.2f} s" + ("" if ok else f" (exit {rc})"),
                               file=sys.stderr, flush=True)
                     shutil.rmtree(cache, ignore_errors=True)
-            bare.append(timed(BARE_JAX, HERE, dict(os.environ))[0])
+            bare_jax()
     med = {k: statistics.median(v) for k, v in times.items()}
     jax_s = statistics.median(bare)
     print(f"wall time [s], median of {a.reps} interleaved reps; bare `import jax; jax.numpy.zeros(1)`: "

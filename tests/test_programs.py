@@ -3,6 +3,7 @@ loaded instead of traced gives the same numbers. The suite's compilation cache i
 keep their programs in a tmp folder."""
 import importlib
 import sys
+from collections import namedtuple
 from types import SimpleNamespace
 
 import jax
@@ -15,6 +16,7 @@ from smojax.engine import programs
 from smojax.engine.runner import ChunkRunner
 
 EX61 = "experiments/paper/ex61_fault1.toml"
+State = namedtuple("State", "count mu")  # an optimiser's state
 SHORT = {"solver.t_final": 0.05, "metrics.t_eval": 0.0, "metrics.t_end": 0.05, "output.record_dt": 0.01}
 
 
@@ -111,3 +113,21 @@ def test_a_run_and_a_chunk_from_exported_programs_are_bit_for_bit_those_traced(k
     assert jax.tree.structure(rows) == jax.tree.structure(rows_ref)
     for x, y in zip(jax.tree.leaves(rows), jax.tree.leaves(rows_ref)):
         np.testing.assert_array_equal(x, y)
+
+
+def test_jit_keeps_one_program_per_argument_structure(kept):
+    """`programs.jit`, as tune uses it: an optimiser's state (a named tuple, a weakly typed scalar)."""
+    traced = []
+
+    def update(u, state, rate):
+        traced.append(1)
+        return u - rate * state.mu, State(state.count + 1, 0.5 * state.mu)
+
+    f = programs.jit(update, key="descent")
+    u, s = f(np.ones(2), State(np.int32(0), np.full(2, 2.0)), 0.1)
+    u, s = f(u, s, 0.1)  # the same structure: the same program
+    assert len(traced) == 1 and isinstance(s, State) and int(s.count) == 2
+    np.testing.assert_allclose(np.asarray(u), [1 - 0.2 - 0.1] * 2)
+    again = programs.jit(update, key="descent")  # a new process, as it were: loaded, not traced
+    again(np.ones(2), State(np.int32(0), np.full(2, 2.0)), 0.1)
+    assert len(traced) == 1

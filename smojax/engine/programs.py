@@ -22,6 +22,7 @@ Deleting the folder is always safe.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -143,16 +144,24 @@ def _read(path: Path):
 
 
 def _write(path: Path, exported, out_tree) -> None:
-    """Write atomically: a concurrent run reads the old file or the new one, never half of one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    """Write atomically: a concurrent run reads the old file or the new one, never half of one. A
+    folder that cannot be written, or a result type that cannot be pickled (a class defined inside a
+    function), keeps nothing: the program was compiled all the same."""
+    try:
+        blob = pickle.dumps({"exported": bytes(exported.serialize()), "out_tree": out_tree})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    except (OSError, pickle.PicklingError, AttributeError, TypeError):
+        return
     try:
         with os.fdopen(fd, "wb") as f:
-            pickle.dump({"exported": bytes(exported.serialize()), "out_tree": out_tree}, f)
+            f.write(blob)
         os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if not isinstance(exc, OSError):  # a full disk keeps nothing; an interrupt goes on
+            raise
 
 
 def compile_program(fn: Callable, args: tuple, *, key, in_shardings=None, out_shardings=None, devices=None,
