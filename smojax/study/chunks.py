@@ -18,11 +18,12 @@ class Engine:
     def __init__(self, p: Plan, devices=None):
         self.plan = p
         jdt = jnp.float64 if p.dtype == "float64" else jnp.float32
-        sim = p.exp.simulator(n_steps=p.n_steps, dtype=jdt, max_delay=p.max_delay,
-                              varied={d.path for d in p.study.dims})
+        varied = {d.path for d in p.study.dims}
+        sim = p.exp.simulator(n_steps=p.n_steps, dtype=jdt, max_delay=p.max_delay, varied=varied)
         self.runner = ChunkRunner(sim, p.study.sample, p.exp.base_params(), batch=p.chunk_size,
                                   devices=devices, dtype=np.dtype(p.dtype), batching=p.cfg["solver"]["batching"],
-                                  key=dict(cfg=p.cfg, n_steps=p.n_steps, dtype=p.dtype, max_delay=p.max_delay))
+                                  key=dict(cfg=p.cfg, n_steps=p.n_steps, dtype=p.dtype, max_delay=p.max_delay,
+                                           varied=sorted(map(str, varied))))
 
     def submit(self, c: int):
         samples = self.plan.chunk_samples(c)
