@@ -290,3 +290,33 @@ def test_a_comparison_is_refused_before_anything_is_written(tmp_path, case):
     with pytest.raises(ConfigError, match=message):
         run_compare(load(f), tmp_path / "out", progress=False)
     assert sorted(os.listdir(tmp_path)) == ["cmp.toml"]
+
+
+# ---------------------------------------------------------------- the compilation cache's folder
+
+@pytest.mark.parametrize("value, env, want", [
+    ("OFF", {}, None), (" off ", {}, None), ("Off\n", {}, None),
+    ("~/xc", {"HOME": "/home/u"}, Path("/home/u/xc")), ("/var/cache/x", {}, Path("/var/cache/x")),
+    (None, {"HOME": "/nonexistent"}, None), (None, {}, None),
+    (None, {"XDG_CACHE_HOME": "/xdg"}, Path("/xdg/smojax/xla")),
+])
+def test_the_cache_folder_is_parsed_strictly(value, env, want):
+    import jax
+
+    from smojax.engine.runner import CACHE_ENV, cache_dir
+
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)
+    try:
+        assert cache_dir(env=env | ({CACHE_ENV: value} if value is not None else {})) == want
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+
+
+@pytest.mark.parametrize("value, env", [("xc", {}), ("~/xc", {}), ("", {}), ("  ", {"HOME": "/h"})])
+def test_a_cache_folder_that_is_not_one_is_refused(value, env):
+    from smojax.config import ConfigError
+    from smojax.engine.runner import CACHE_ENV, cache_dir
+
+    with pytest.raises(ConfigError, match="give an absolute folder .* or off"):
+        cache_dir(env=env | {CACHE_ENV: value})

@@ -22,6 +22,7 @@ import numpy as np
 from smojax.engine import distributed
 from smojax.engine.programs import compile_program
 from smojax.numerics.soa import BATCHINGS, Batching
+from smojax.registry import ConfigError
 
 
 def _has_avx512() -> bool:
@@ -61,18 +62,44 @@ CACHE_MAX_BYTES = 1 << 30
 def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
     """Keep compiled chunk programs across runs: JAX's persistent compilation cache in `path`, else
     $SMOJAX_XLA_CACHE, else the folder JAX is already set to (JAX_COMPILATION_CACHE_DIR), else
-    ~/.cache/smojax/xla (under $XDG_CACHE_HOME if set); "off" keeps none.
+    ~/.cache/smojax/xla (under $XDG_CACHE_HOME if set); "off" keeps none (`cache_dir`).
     A study whose program (config structure, shapes, dtype, devices) was compiled before on this
     machine loads it instead of compiling it again: 2.9 s become 0.9 s for Example 6.1 (tracing
     and loading). The folder holds at most CACHE_MAX_BYTES, the least recently used evicted; it
     holds nothing but compiled programs, so deleting it is always safe. Returns the folder."""
-    path = path or os.environ.get(CACHE_ENV) or jax.config.jax_compilation_cache_dir
-    if str(path) == "off":
+    path = cache_dir(path)
+    if path is None:
         return None
-    path = path or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "smojax" / "xla"
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
-    return Path(path)
+    return path
+
+
+def cache_dir(path: str | os.PathLike | None = None, env=os.environ) -> Path | None:
+    """The compilation cache's folder, or None for none. A given value (`path`, else $SMOJAX_XLA_CACHE)
+    is "off" in any case and spacing, or a folder, absolute or under `~`; anything else is a
+    ConfigError. Without one: JAX's own setting, else $XDG_CACHE_HOME/smojax/xla, else
+    $HOME/.cache/smojax/xla when HOME is set and is a folder; else none (never another user's home,
+    never a home that does not exist)."""
+    raw = path if path is not None else env.get(CACHE_ENV)
+    if raw is not None:
+        v = str(raw).strip()
+        if v.lower() == "off":
+            return None
+        home = env.get("HOME", "").strip()
+        p = Path(home) / v[2:] if (v == "~" or v.startswith("~/")) and home else Path(v)
+        if not v or not p.is_absolute():
+            raise ConfigError(f"{CACHE_ENV} = {str(raw)!r}: give an absolute folder (or ~/…, with HOME set) for "
+                              "the compiled programs, or off for none")
+        return p
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    xdg, home = env.get("XDG_CACHE_HOME", "").strip(), env.get("HOME", "").strip()
+    if xdg and Path(xdg).is_absolute():
+        return Path(xdg) / "smojax" / "xla"
+    if home and Path(home).is_absolute() and Path(home).is_dir():
+        return Path(home) / ".cache" / "smojax" / "xla"
+    return None
 
 
 def cast_params(params: dict, dtype) -> dict:
