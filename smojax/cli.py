@@ -11,13 +11,15 @@ import argparse
 import contextlib
 import os
 import shlex
+import signal
 import sys
 from pathlib import Path
 from typing import Sequence
 
 
 def _out(args, cfg) -> Path:
-    return Path(args.out) if args.out else Path("results") / cfg["name"]
+    args.results = Path(args.out) if args.out else Path("results") / cfg["name"]  # beside it: a bug report
+    return args.results
 
 
 def _load(args) -> dict:
@@ -358,6 +360,16 @@ def user_errors() -> tuple[type[Exception], ...]:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    terminated = []
+
+    def on_sigterm(signum, frame):  # stop as Ctrl-C does: the study keeps its chunks and says how to resume
+        terminated.append(signum)
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, on_sigterm)
+    except ValueError:  # not the main thread: signals stay as they are
+        previous = None
     try:
         with contextlib.ExitStack() as held:  # what a command holds while it runs: its folder's lock
             args.hold = held.enter_context
@@ -371,8 +383,50 @@ def main(argv=None) -> int:
         print(f"error: {what}; check the path and its permissions and free space, then run again", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        print("terminated" if terminated else "interrupted", file=sys.stderr)
+        return 128 + signal.SIGTERM if terminated else 130
+    except MemoryError:
+        print("error: out of memory; make the computation smaller (solver.t_final, solver.dt, sweep.chunk_size, "
+              "tune.train) and run again", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001  (a bug: one line here, the traceback in a file)
+        print(f"error: {_bug_report(args, exc)}", file=sys.stderr)
+        return EXIT_BUG
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+EXIT_BUG = 70  # EX_SOFTWARE: an internal error, not the user's input
+
+
+def _bug_report(args, exc: Exception) -> str:
+    """Write the traceback of an unexpected exception beside the results folder (else in the temporary
+    folder) and say where, in one line."""
+    import platform
+    import tempfile
+    import time
+    import traceback
+
+    from smojax import __version__
+
+    where = getattr(args, "results", None) or (Path(args.dir) if getattr(args, "dir", None) else None)
+    name = f"smojax-bug-{where.name if where else args.command}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.txt"
+    text = (f"smojax {__version__}, Python {platform.python_version()}, {platform.platform()}\n"
+            f"command: {shlex.join(getattr(sys, 'orig_argv', sys.argv))}\n\n{traceback.format_exc()}")
+    path = None
+    for folder in ([where.parent] if where is not None else []) + [Path(tempfile.gettempdir())]:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / name).write_text(text)
+            path = folder / name
+            break
+        except OSError:
+            continue
+    what = (str(exc).strip().splitlines() or [""])[0][:200]
+    return (f"unexpected {type(exc).__name__}{': ' + what if what else ''}. This is a bug in smojax, not in your "
+            f"input; " + (f"the traceback is in {path}: please send it" if path else "please report it")
+            + " with the command and config")
 
 
 if __name__ == "__main__":

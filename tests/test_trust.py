@@ -320,3 +320,51 @@ def test_a_cache_folder_that_is_not_one_is_refused(value, env):
 
     with pytest.raises(ConfigError, match="give an absolute folder .* or off"):
         cache_dir(env=env | {CACHE_ENV: value})
+
+
+# ---------------------------------------------------------------- no tracebacks
+
+EX61 = str(Path(__file__).resolve().parents[1] / "experiments/paper/ex61_fault1.toml")
+
+
+def test_an_unexpected_exception_is_one_line_naming_a_bug_report(tmp_path, capsys, monkeypatch):
+    from smojax import cli
+
+    def broken(args):
+        cli._out(args, {"name": "x"})
+        raise RuntimeError("something smojax did not foresee\nsecond line")
+
+    monkeypatch.setattr(cli, "cmd_run", broken)
+    out = tmp_path / "res" / "study"
+    assert cli.main(["run", EX61, "--out", str(out)]) == cli.EXIT_BUG
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: unexpected RuntimeError: something smojax did not foresee.")
+    report = Path(err.split("the traceback is in ")[1].split(":")[0])
+    assert report.parent == out.parent and "Traceback" in report.read_text() and "broken" in report.read_text()
+
+
+def test_sigterm_stops_like_ctrl_c(capsys, monkeypatch):
+    import signal
+    import time
+
+    from smojax import cli
+
+    def study(args):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(10)
+
+    monkeypatch.setattr(cli, "cmd_sweep", study)
+    before = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["sweep", EX61]) == 143
+    assert capsys.readouterr().err == "terminated\n" and signal.getsignal(signal.SIGTERM) == before
+
+
+@pytest.mark.parametrize("text", ["x = " + "[" * 5000 + "]" * 5000, "[" + ".".join(["a"] * 2000) + "]\nk = 1"])
+def test_deeply_nested_toml_is_refused_in_one_line(tmp_path, capsys, text):
+    from smojax.cli import main
+
+    f = tmp_path / "deep.toml"
+    f.write_text(text)
+    assert main(["run", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nested more than 24 deep" in err

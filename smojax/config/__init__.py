@@ -366,10 +366,35 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. --set observer.delta3=0.1")
     key, raw = (s.strip() for s in text.split("=", 1))
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+        value = read_toml(f"v = {raw}", f"--set {key}")["v"]
+    except ConfigError:
         value = raw
     return key, value
+
+
+MAX_DEPTH = 24  # tables and arrays inside one another: a config needs 6; deeper is refused, not recursed into
+
+
+def read_toml(text: str, what) -> dict:
+    """`tomllib.loads`, with nesting bounded by MAX_DEPTH (counted without recursion: a file of 5 000
+    nested arrays is refused in one line, not a RecursionError); ConfigError naming `what` otherwise."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what}: not valid TOML: {exc}") from None
+    except RecursionError:
+        doc = None
+    stack = [(doc, 1)] if doc is not None else []
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            doc = None
+            break
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        stack.extend((c, depth + 1) for c in children if isinstance(c, (dict, list)))
+    if doc is None:
+        raise ConfigError(f"{what}: tables or arrays nested more than {MAX_DEPTH} deep; no smojax config needs that")
+    return doc
 
 
 def set_key(cfg: dict, key: str, value: Any) -> None:
@@ -550,9 +575,10 @@ def load(path: str | Path | None = None, overrides: list[str] | dict | None = No
         if not p.is_file():
             raise ConfigError(f"config file {str(p)!r} does not exist")
         try:
-            raw = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+            raw = read_toml(p.read_text(encoding="utf-8"), p)
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not a text file in UTF-8 ({exc.reason} at byte {exc.start}); give a TOML "
+                              "experiment file") from None
         raw.setdefault("name", plain_name(p.stem))
     base = None if path is None else Path(path).parent
     items = list(overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or []))

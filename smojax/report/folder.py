@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from smojax.config import SCHEMA
+from smojax.config import SCHEMA, read_toml
+from smojax.registry import ConfigError
 from smojax.study.analysis import fmt
 from smojax.model.plants import PLANTS
 from smojax.report.doc import Doc
@@ -70,8 +70,8 @@ def read_folder(out_dir) -> Folder:
     cfg = {}
     if (path / "config.toml").is_file():
         try:
-            cfg = tomllib.loads((path / "config.toml").read_text())
-        except tomllib.TOMLDecodeError as exc:
+            cfg = read_toml((path / "config.toml").read_text(errors="replace"), "config.toml")
+        except ConfigError as exc:
             notes.append(f"config.toml does not parse ({exc}); the study description is incomplete.")
     else:
         missing.append("config.toml (the resolved config: the study description is incomplete)")
