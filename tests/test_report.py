@@ -175,7 +175,7 @@ def test_sweep_report(tmp_path):
             assert int(row["grid_point"]) == int(expect["grid_point"])
             np.testing.assert_allclose(row["rms_error_p50"], expect["rms_error_p50"])
             assert (f"| {row['noise.amplitude']:.3g} | {fmt(row['observer.delta3'])} | "
-                    f"{fmt(row['observer.rho1'])} | {fmt(row['rms_error_p50'])} |") in md
+                    f"{fmt(row['observer.rho1'])} | {fmt(row['rms_error_p50'])} [") in md  # with its interval
         else:
             assert cand.empty
 
@@ -239,15 +239,16 @@ def test_one_summary_keeps_every_grid_point(tmp_path):
     empty one with n_samples 0 and NaN statistics, std with ddof 1 (NaN for a single sample)."""
     import smojax.report.sweep
     import smojax.study.sweep
-    from smojax.study.analysis import STATS
+    from smojax.study.analysis import INTERVALS, STATS
     from smojax.dynamics.metrics import FLOAT_METRICS
 
     assert smojax.study.sweep.summarize is smojax.report.sweep.summarize is summarize
     s = _samples()
     s = s[(s["grid_point"] != 3) & ((s["grid_point"] != 7) | (s["sample"] == 7 * N_PER))]
     summ = summarize(s, grid_table(GRID))
-    assert list(summ.columns) == ["grid_point", *GRID, "n_samples", "diverged_fraction",
-                                  *(f"{m}_{k}" for m in FLOAT_METRICS for k in STATS)]
+    own = ["grid_point", *GRID, "n_samples", "diverged_fraction", *(f"{m}_{k}" for m in FLOAT_METRICS for k in STATS)]
+    assert list(summ.columns) == [*own, *(f"{m}_{k}_{e}" for m in FLOAT_METRICS for k in INTERVALS for e in ("lo", "hi")),
+                                  "p_diverged", "p_diverged_lo", "p_diverged_hi"]  # the intervals after the statistics
     assert summ["grid_point"].tolist() == list(range(24))
     for k, v in grid_table(GRID).items():
         np.testing.assert_array_equal(summ[k], v)

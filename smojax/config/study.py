@@ -57,9 +57,11 @@ from smojax.config.experiment import PARAM_PATHS, sample_key
 GRID_KINDS = ("values", "linspace", "logspace")
 RANDOM_KINDS = ("uniform", "log_uniform", "normal", "choice")
 SWEEP_KEYS = ("n_per_point", "chunk_size", "dtype", "chatter_limit", "scenarios", "grid", "random", "compare",
-              "variant", "law", "reference", "convergence")
+              "variant", "law", "reference", "convergence", "confidence", "limits", "target_halfwidth",
+              "sensitivity")
 # chatter_limit: read by the report; compare, variant (law), reference: smojax/study/compare.py;
-# convergence: smojax/study/sweep_convergence.py
+# convergence: smojax/study/sweep_convergence.py; confidence, limits, target_halfwidth, sensitivity:
+# smojax/config/statistics.py
 DRAW_TAG = 0xFFFFFFFF  # fold_in tag of the draws; the noise uses fold_in(key, step) with step < 2³²−1
 _ELEMENT = re.compile(r"^(?P<base>[A-Za-z0-9_.]+)\[(?P<idx>\s*\d+\s*(,\s*\d+\s*)*)\]$")
 
@@ -132,6 +134,11 @@ class Study:
     n_per_point: int
     seed: int
     scenarios: int | None = None  # sample i draws as sample i mod scenarios (None: its own draws)
+    # A sensitivity study's design (`study.sensitivity.design`): row j of every grid point's
+    # n_per_point samples takes the random dimensions' values from row j (columns in `random`'s order),
+    # and the rows of one Saltelli block (`block` of them) share their noise key. None: drawn.
+    design: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
+    block: int = 1
 
     @property
     def dims(self) -> tuple[Dim, ...]:
@@ -169,10 +176,16 @@ class Study:
             rem = rem // size
         for d, j in zip(self.grid, reversed(idx)):
             cols[d.key] = jnp.asarray(d.grid_values, _real())[j]
-        key = sample_key(self.seed, i if self.scenarios is None else i % self.scenarios)
-        draw_key = jax.random.fold_in(key, DRAW_TAG)
-        for d in self.random:
-            cols[d.key] = _draw(d.dist, _as_args(d.args), jax.random.fold_in(draw_key, zlib.crc32(d.key.encode())))
+        if self.design is not None:
+            row = i % self.n_per_point
+            key = sample_key(self.seed, i - row % self.block)  # a Saltelli block's rows share one noise
+            for j, d in enumerate(self.random):
+                cols[d.key] = jnp.asarray(self.design[:, j], _real())[row]
+        else:
+            key = sample_key(self.seed, i if self.scenarios is None else i % self.scenarios)
+            draw_key = jax.random.fold_in(key, DRAW_TAG)
+            for d in self.random:
+                cols[d.key] = _draw(d.dist, _as_args(d.args), jax.random.fold_in(draw_key, zlib.crc32(d.key.encode())))
         params = dict(base)
         for d in self.dims:
             old = jnp.asarray(get_path(params, d.path))

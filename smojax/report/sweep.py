@@ -22,8 +22,11 @@ import json
 import numpy as np
 import pandas as pd
 
-from smojax.study import sweep_convergence
+from smojax.study import sensitivity, sweep_convergence
 from smojax.report import sweep_plots
+from smojax.config import ConfigError
+from smojax.config.statistics import Statistics
+from smojax.config.statistics import parse as parse_statistics
 from smojax.config.study import grid_table
 from smojax.study.convergence import TOLERANCE, implementation
 from smojax.study.analysis import (best_settings, binned_summary, default_chatter_limit, fmt, grid_points,
@@ -88,16 +91,20 @@ def _same_table(a: pd.DataFrame, b: pd.DataFrame) -> bool:
     return True
 
 
-def sweep_tables(f: Folder) -> tuple[pd.DataFrame | None, pd.DataFrame | None, list[str]]:
+def sweep_tables(f: Folder, spec: Statistics | None = None) -> tuple[pd.DataFrame | None, pd.DataFrame | None,
+                                                                     list[str]]:
     """(samples, summary, grid keys) of a sweep folder. Where the folder has sample rows, the summary
     is the sweep's `analysis.summarize` of them over every grid point meta.json records (the table
     summary.csv holds): a summary.csv that is missing, damaged or does not match the rows is never
-    trusted, and is written again when the study is complete. Without rows, summary.csv as it is."""
+    trusted, and is written again when the study is complete (one written before the intervals
+    existed gains them). Without rows, summary.csv as it is. spec: the folder's `study_statistics`."""
+    spec = study_statistics(f) if spec is None else spec
     samples, summary = read_sweep_tables(f)
     grid_keys = _grid_keys(f.meta, summary, samples)
     if samples is not None and "grid_point" in samples:
-        rebuilt = _with_convergence(f, summarize(samples, _grid(f.meta, samples, grid_keys)), summary)
-        if summary is not None and not _same_table(summary, rebuilt):
+        rebuilt = _with_convergence(f, summarize(samples, _grid(f.meta, samples, grid_keys), spec),
+                                    summary)
+        if summary is not None and not _same_table(summary, rebuilt[[c for c in summary if c in rebuilt]]):
             f.notes.append("summary.csv does not match the sample rows (damaged or stale); the summary is "
                            "computed from the rows.")
         if (summary is None or not _same_table(summary, rebuilt)) and f.meta.get("complete") \
@@ -110,6 +117,16 @@ def sweep_tables(f: Folder) -> tuple[pd.DataFrame | None, pd.DataFrame | None, l
     if summary is not None:
         grid_keys = [k for k in grid_keys if k in summary]
     return samples, summary, grid_keys
+
+
+def study_statistics(f: Folder) -> Statistics:
+    """The folder's [sweep] confidence, limits, target_halfwidth (`config.statistics.parse`); where its
+    config.toml gives them wrongly, the defaults, with a note."""
+    try:
+        return parse_statistics(f.cfg or {})
+    except ConfigError as exc:
+        f.notes.append(f"config.toml: {exc}; the intervals are at the default confidence, without limits.")
+        return Statistics()
 
 
 def tolerance(f: Folder) -> float:
@@ -144,7 +161,8 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
     """The document of a sweep folder and its title; draws the figures into the folder."""
     doc = Doc()
     cfg, meta, path = f.cfg, f.meta, f.path
-    samples, summary, grid_keys = sweep_tables(f)
+    spec = study_statistics(f)
+    samples, summary, grid_keys = sweep_tables(f, spec)
     scales = meta.get("grid_scale") or {}
     if chatter_limit is None:
         chatter_limit = config_value(cfg, "sweep.chatter_limit")
@@ -166,7 +184,8 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
         return doc, f"Sweep {name}"
     body = Doc()
     body.h(2, "Findings")
-    chatter_limit, headline = _sweep_findings(body, summary, samples, grid_keys, meta, cfg, chatter_limit, path)
+    levels = _noise_levels(summary, samples, grid_keys, spec)
+    chatter_limit, headline = _sweep_findings(body, summary, levels, grid_keys, meta, cfg, chatter_limit, path, spec)
     tol = tolerance(f)
     if sweep_convergence.VERDICT in summary:
         headline += " " + _convergence_headline(summary, meta, cfg, tol)
@@ -174,10 +193,13 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
     elif isinstance(meta.get("convergence"), dict) and not complete:
         headline += (" The convergence check (`sweep.convergence`) runs when every chunk is done: until then no "
                      "grid point is known to be converged.")
-    _sweep_figures(body, summary, samples, grid_keys, scales, meta, cfg, chatter_limit, path, dpi, tol)
-    doc.answer(headline + " " + implementation(cfg))
+    _sweep_figures(body, summary, samples, levels, grid_keys, scales, meta, cfg, chatter_limit, path, dpi, tol, spec)
+    drives = _sensitivity(f, samples, summary, grid_keys, spec, dpi)
+    doc.answer(headline + (" " + drives[0] if drives else "") + " " + implementation(cfg))
     for w in (f.meta or {}).get("warnings") or []:
         doc.warn(str(w))  # the pre-run warnings, under the headline
+    if drives:
+        doc.fig(*drives[1])
     doc.blocks += body.blocks
     missing_section(doc, f, META_SWEEP)
     _setup(doc, f, summary, samples, grid_keys, scales, n_rows)
@@ -216,8 +238,8 @@ def _setup(doc, f, summary, samples, grid_keys, scales, n_rows):
         f"**Versions**: {versions(meta)}.",
         _timings(meta),
         f"**Conditions drawn**: m₁ = F₁C̄₁₁Ē₁ = {fmt(meta.get('m1'))}, γ₂ = {fmt(meta.get('gamma2'))}, "
-        "explicit stability limit " + (fmt(meta["stability_limit"]) if meta.get("stability_limit") is not None
-                                       else "none (semi-implicit)") + ".",
+        f"stability limit of `{_stepper(cfg)}` " + (fmt(_stepping(cfg)[1]) if _stepping(cfg)[1] is not None
+                                                      else "none (the injection is solved implicitly)") + ".",
     ])
     doc.end_details()
 
@@ -244,10 +266,21 @@ SHOWN = {"rms_error_p50": "rms p50", "rms_error_p95": "rms p95", "chatter_tv_p50
 
 
 def _shown(best: pd.DataFrame) -> pd.DataFrame:
-    t = best.drop(columns=[c for c in ("chatter_limit", "grid_point") if c in best])
+    t = best.copy()
+    for c in ("rms_error_p50", "rms_error_p95", "chatter_tv_p50"):
+        if f"{c}_lo" in t:
+            t[c] = [_interval(r, c) for _, r in t.iterrows()]
+    if "distinguishable" in t:
+        t["sure"] = ["yes" if d else f"ties with {len(str(ties).split()) - 1}"
+                     for d, ties in zip(t["distinguishable"], t["ties"])]
+    if "edge" in t:
+        t["edge"] = t["edge"].map(lambda e: "**" + e.replace("observer.", "") + "**" if e else "")
+    t = t.drop(columns=[c for c in t if c in ("chatter_limit", "grid_point", "runner_up", "distinguishable", "ties")
+                        or c.endswith(("_lo", "_hi"))]
+               + (["edge"] if "edge" in t and not t["edge"].astype(bool).any() else []))
     if "fault_tv_p50" in t and np.isfinite(t["fault_tv_p50"].astype(float)).any():
         t.insert(list(t.columns).index("fault_tv_p50") + 1, "chatter/fault",
-                 t["chatter_tv_p50"].astype(float) / t["fault_tv_p50"].astype(float))
+                 best["chatter_tv_p50"].to_numpy(float) / best["fault_tv_p50"].to_numpy(float))
     elif "fault_tv_p50" in t:
         t = t.drop(columns=["fault_tv_p50"])
     return t.rename(columns={**SHOWN, **{c: key_label(c) if not c.endswith(" range") else c
@@ -258,8 +291,44 @@ def _setting(row, keys) -> str:
     return ", ".join(f"{key_label(k)} = {fmt(row[k])}" for k in keys if k in row)
 
 
-def _headline(best, groups, summary, grid_keys, meta, cfg, how) -> str:
-    """One or two sentences: the best setting per scenario, and where the scheme breaks."""
+def _interval(r, col) -> str:
+    """"0.0155 [0.0131, 0.0182]": a statistic with its interval, where the row has one (an end past
+    the samples: ±∞)."""
+    if f"{col}_lo" not in r:
+        return fmt(r[col])
+    end = lambda v: "−∞" if v == -np.inf else "∞" if v == np.inf else fmt(v)  # noqa: E731
+    return f"{fmt(r[col])} [{end(r[col + '_lo'])}, {end(r[col + '_hi'])}]"
+
+
+def _tie_text(r, levels, design) -> str:
+    """" — not distinguishable at 95 % from …": the settings whose median interval overlaps the winner's."""
+    if "ties" not in r or not isinstance(r["ties"], str) or bool(r.get("distinguishable", True)):
+        return ""
+    others = [int(g) for g in r["ties"].split() if int(g) != int(r["grid_point"])]
+    rows = levels[levels["grid_point"].isin(others)]
+    if "noise.amplitude" in r and "noise.amplitude" in levels and "noise.amplitude" not in design:
+        rows = rows[np.isclose(rows["noise.amplitude"], r["noise.amplitude"])]
+    shown = "; ".join(_setting(x, design) for _, x in rows.sort_values("rms_error_p50").head(3).iterrows())
+    more = f" and {len(rows) - 3} more" if len(rows) > 3 else ""
+    return (f" — not distinguishable from {len(rows)} other setting{'s' if len(rows) != 1 else ''} whose "
+            f"interval overlaps it ({shown}{more})")
+
+
+def _edge_text(r) -> str:
+    if not isinstance(r.get("edge"), str) or not r["edge"]:
+        return ""
+    where = [e.split(" (")[0] for e in r["edge"].split("; ")]
+    sides = ["below" if "(lowest)" in e else "above" for e in r["edge"].split("; ")]
+    return (" — on the grid's edge (" + ", ".join(f"{key_label(w.split(' = ')[0])} = {w.split(' = ')[1]}"
+                                                  for w in where)
+            + "): the best may lie beyond it; extend the grid " + " and ".join(
+                f"{s} {key_label(w.split(' = ')[0])} = {w.split(' = ')[1]}" for s, w in zip(sides, where)))
+
+
+def _headline(best, groups, summary, levels, grid_keys, meta, cfg, how, spec) -> str:
+    """The best setting per scenario with its interval, whether it is distinguishable from the
+    others, whether it sits on the grid's edge; then where the observer breaks. `summary`: one row
+    per grid point; `levels`: the rows the best settings were chosen from (per noise level)."""
     design = [k for k in grid_keys if k not in groups]
     parts = []
     for _, r in best.head(4).iterrows():
@@ -267,10 +336,13 @@ def _headline(best, groups, summary, grid_keys, meta, cfg, how) -> str:
         ok = "" if r["meets_limit"] else " (none meets the chatter limit: the smoothest)"
         if "converged" in r and not bool(r["converged"]):
             ok += " — not converged at dt/2: integrator-limited"
-        parts.append(f"{where}{_setting(r, design)} (median rms_error {fmt(r['rms_error_p50'])}, chatter_tv "
-                     f"{fmt(r['chatter_tv_p50'])} /s){ok}")
+        parts.append(f"{where}{_setting(r, design)} (median rms_error {_interval(r, 'rms_error_p50')}, chatter_tv "
+                     f"{fmt(r['chatter_tv_p50'])} /s){ok}{_tie_text(r, levels, design)}{_edge_text(r)}")
     more = f"; {len(best) - 4} more levels in the table" if len(best) > 4 else ""
-    text = ("**Best setting" + (" per noise level" if groups else "") + "**: " + "; ".join(parts) + more + ".")
+    conf = f"{100 * spec.confidence:g} %"
+    what = "Best setting" if design else "At the study's one design"  # no design dimension: nothing to choose
+    text = (f"**{what}" + (" per noise level" if groups else "") + f"** (median rms_error with its {conf} "
+            "interval): " + "; ".join(parts) + more + ".")
     breaks = []
     div = summary["diverged_fraction"].fillna(0) > 0
     if div.any():
@@ -279,10 +351,11 @@ def _headline(best, groups, summary, grid_keys, meta, cfg, how) -> str:
         breaks.append(f"samples diverge at {int(div.sum())} of {len(summary)} grid points"
                       + (f" ({', '.join(rng)})" if rng else ""))
     r = _point_ratio(summary, meta, cfg)
-    lim = meta.get("stability_limit")
+    name, lim, step = _stepping(cfg)
     if r is not None and lim is not None and (r > lim).any():
-        breaks.append(f"{int((r > lim).sum())} grid points are past the `{_stepper(meta)}` stability limit "
-                      f"dt·ρ₁m₁/δ₃ = {lim:.3g}, where the reconstruction is an integrator artefact")
+        breaks.append(f"{int((r > lim).sum())} of {len(summary)} grid points are past the `{name}` stability "
+                      f"limit {'Ts' if step == 'observer.sample_period' else 'dt'}·ρ₁m₁/δ₃ = {lim:.3g}, where the "
+                      "reconstruction is an integrator artefact")
     g2, split = meta.get("gamma2"), _gamma2_split(summary, meta.get("gamma2"))
     if split:
         breaks.append(f"below ρ₁ = γ₂ = {g2:g} the median rms_error is {fmt(split[0])} against {fmt(split[1])} above")
@@ -348,9 +421,16 @@ def _convergence_section(doc, summary, grid_keys, meta, tol, max_rows=30):
 def _conditions(meta, cfg):
     """What `sweep_plots.draw_conditions` draws on a map: γ₂, m₁, the base dt, ρ₁, δ₃, the limit."""
     return dict(gamma2=meta.get("gamma2"), m1=meta.get("m1"),
-                dt=meta.get("observer_step", meta.get("dt", config_value(cfg, "solver.dt"))),
+                dt=_base_step(meta, cfg),
                 rho1=config_value(cfg, "observer.rho1"), delta3=config_value(cfg, "observer.delta3"),
-                limit=meta.get("stability_limit"), scheme=_stepper(meta), law=_law(cfg))
+                limit=_stepping(cfg)[1], scheme=_stepper(cfg), law=_law(cfg))
+
+
+def _base_step(meta, cfg):
+    """The observer's own step: Ts of a sampled observer, else the largest step of the plant's grid."""
+    if _stepping(cfg)[2] == "observer.sample_period":
+        return config_value(cfg, "observer.sample_period")
+    return meta.get("observer_step", meta.get("dt", config_value(cfg, "solver.dt")))
 
 
 def _law(cfg):
@@ -370,16 +450,31 @@ def _implicit_advice(meta, cfg) -> str:
     return "" if alt is None else f" or solver.scheme = \"{alt}\""
 
 
-def _stepper(meta) -> str:
+def _stepping(cfg) -> tuple[str, float | None, str]:
+    """(what steps the observer, the stability limit of |λ|·step of its boundary-layer mode or None,
+    the config key of its step), from the config (`Experiment.observer_stepping`'s rule): a sampled
+    observer's discretisation at Ts, else the scheme at dt under the study's law. A meta.json
+    written by an older smojax may record another stepping's limit; the config says which applies."""
+    if config_or_default(cfg, "observer.implementation") == "sampled":
+        from smojax.dynamics.sampled import DISCRETISATIONS
+
+        disc = DISCRETISATIONS[config_or_default(cfg, "observer.discretisation")]
+        return f"sampled {disc.name}", disc.stability_limit, "observer.sample_period"
+    scheme = config_or_default(cfg, "solver.scheme")
+    return scheme, SCHEMES[scheme].stability_limit(_law(cfg)), "solver.dt"
+
+
+def _stepper(cfg) -> str:
     """What steps the observer: its scheme, or a sampled observer's discretisation."""
-    return meta.get("stability_scheme", meta.get("scheme"))
+    return _stepping(cfg)[0]
 
 
 def _point_ratio(summary, meta, cfg):
-    """dt·ρ₁m₁/δ₃ at each grid point of summary (`schemes.boundary_layer_ratio`); None if unknown."""
+    """step·ρ₁m₁/δ₃ at each row of summary (`schemes.boundary_layer_ratio`; the step: dt, or Ts of
+    a sampled observer); None if unknown."""
     c = _conditions(meta, cfg)
     get = lambda k, base: summary[k].to_numpy(float) if k in summary else base  # noqa: E731
-    step = "observer.sample_period" if str(_stepper(meta)).startswith("sampled") else "solver.dt"
+    step = _stepping(cfg)[2]
     dt, rho1, d3 = get(step, c["dt"]), get("observer.rho1", c["rho1"]), get("observer.delta3", c["delta3"])
     if c["m1"] is None or any(v is None for v in (dt, rho1, d3)):
         return None
@@ -387,12 +482,12 @@ def _point_ratio(summary, meta, cfg):
     return np.broadcast_to(r, (len(summary),))
 
 
-def _noise_levels(summary, samples, grid_keys):
+def _noise_levels(summary, samples, grid_keys, spec: Statistics):
     """(summary with one row per grid point and noise level, grouping keys, how the levels were made)."""
     groups = scenario_keys(grid_keys)
     if groups or samples is None:
         return summary, groups, ""
-    binned = binned_summary(samples, summary[["grid_point", *grid_keys]])
+    binned = binned_summary(samples, summary[["grid_point", *grid_keys]], spec=spec)
     if binned is None:
         return summary, groups, ""
     if sweep_convergence.VERDICT in summary:  # the noise levels of a grid point share its verdict
@@ -401,10 +496,10 @@ def _noise_levels(summary, samples, grid_keys):
                                          "into three equally populated noise levels (range in the table)")
 
 
-def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, path):
+def _sweep_findings(doc, summary, noise_levels, grid_keys, meta, cfg, chatter_limit, path, spec):
     """The best-setting table and the findings in sentences into `doc`; returns (the chatter limit
-    used, the headline)."""
-    levels, groups, how = _noise_levels(summary, samples, grid_keys)
+    used, the headline). noise_levels: `_noise_levels`."""
+    levels, groups, how = noise_levels
     given = chatter_limit is not None
     if not given:
         chatter_limit = default_chatter_limit(levels)
@@ -422,8 +517,14 @@ def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, 
                     + ("" if best["meets_limit"].all() else
                        "; where meets limit is False none qualifies and the lowest-chatter point is shown")
                     + ". fault TV is the median total variation per second of the fault f_a itself over the "
-                      "window, the scale to read chatter_tv against (chatter/fault: their ratio). All columns "
-                      "in best_settings.csv.")
+                      "window, the scale to read chatter_tv against (chatter/fault: their ratio)."
+                    + (f" In brackets: the {100 * spec.confidence:g} % interval of each statistic (order statistics of "
+                       "the samples: distribution-free; ∞ where the interval runs past the largest sample). sure: "
+                       "yes where the winner's interval of the median rms_error overlaps no other qualifying "
+                       "setting's, else how many settings it ties with (their intervals overlap: the data do not "
+                       "tell them apart). edge: the winner takes the grid's lowest or highest value there, so the "
+                       "best may lie beyond the grid." if "ties" in best else "")
+                    + " All columns in best_settings.csv.")
     facts = []
     n = len(summary)
     have = summary["n_samples"] > 0 if "n_samples" in summary else pd.Series(True, index=summary.index)
@@ -447,13 +548,16 @@ def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, 
         facts.append(f"Where ρ₁ ≤ γ₂ = {g2:g} (sufficient condition violated) the median rms_error is "
                      f"{fmt(split[0])} (median over {split[2]} points), against {fmt(split[1])} where ρ₁ > γ₂.")
     r = _point_ratio(summary, meta, cfg)
-    lim = meta.get("stability_limit")
-    if r is not None:
-        L = lim if lim is not None else sweep_plots.REFERENCE_LIMIT[1]
-        past = r > L
-        msg = (f"{int(past.sum())} of {n} grid points are past the "
-               + (f"stability limit dt·ρ₁m₁/δ₃ = {L:g} of the `{_stepper(meta)}` scheme"
-                  if lim is not None else f"RK4 stability limit {L:g} (not binding: the scheme solves the injections implicitly)"))
+    name, lim, step = _stepping(cfg)
+    h = "Ts" if step == "observer.sample_period" else "dt"
+    if r is not None and lim is None:
+        facts.append(f"The observer's update (`{name}`) solves the injection implicitly: it has no stability limit "
+                     f"on the boundary-layer mode ({h}·ρ₁m₁/δ₃ = {fmt(np.nanmin(r))} … {fmt(np.nanmax(r))} over the "
+                     "grid binds nothing).")
+    elif r is not None:
+        past = r > lim
+        msg = (f"{int(past.sum())} of {n} grid points are past the stability limit {h}·ρ₁m₁/δ₃ = {lim:g} of "
+               f"`{name}`")
         if past.any() and (~past).any():
             msg += (f"; median chatter_tv there {fmt(summary.loc[past, 'chatter_tv_p50'].median())} /s against "
                     f"{fmt(summary.loc[~past, 'chatter_tv_p50'].median())} /s inside")
@@ -469,12 +573,99 @@ def _sweep_findings(doc, summary, samples, grid_keys, meta, cfg, chatter_limit, 
         short = summary["n_samples"] < meta["n_per_point"]
         if short.any():
             facts.append(f"{int(short.sum())} grid points have fewer than {meta['n_per_point']} samples so far.")
+    facts += _failure_facts(summary, best, spec, meta)
     doc.items(facts)
-    return chatter_limit, _headline(best, groups, levels, grid_keys, meta, cfg, how)
+    return chatter_limit, _headline(best, groups, summary, levels, grid_keys, meta, cfg, how, spec)
 
 
-def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_limit, path, dpi,
-                   tol=TOLERANCE):
+def sensitivity_table(f: Folder, samples, grid_keys, spec: Statistics) -> pd.DataFrame | None:
+    """The Sobol indices of a sensitivity study's folder: sensitivity.csv, or computed from the sample
+    rows where it is missing or unreadable (`study.sensitivity.indices`). None for another study."""
+    if spec.sensitivity is None:
+        return None
+    try:
+        t = pd.read_csv(f.path / sensitivity.TABLE)
+        if {"grid_point", "metric", "factor", *sensitivity.COLUMNS} <= set(t.columns):
+            return t
+    except (OSError, ValueError):
+        pass
+    if samples is None or not isinstance(f.meta.get("random"), dict):
+        f.notes.append(f"{sensitivity.TABLE} is missing and there are no sample rows: no Sobol indices to show.")
+        return None
+    return sensitivity.indices(samples, list(f.meta["random"]), spec.sensitivity, spec.confidence, grid_keys)
+
+
+def _sensitivity(f: Folder, samples, summary, grid_keys, spec: Statistics, dpi):
+    """(the headline's sentence, the bar chart's (file, caption)) of a sensitivity study; None otherwise."""
+    t = sensitivity_table(f, samples, grid_keys, spec)
+    if t is None or t.empty:
+        return None
+    gps = sorted(t["grid_point"].unique())
+    if len(gps) > 4:  # at the grid point of the lowest median rms_error
+        fin = summary[np.isfinite(summary["rms_error_p50"])]
+        gps = [int(fin.loc[fin["rms_error_p50"].idxmin(), "grid_point"])] if len(fin) else gps[:1]
+    row = lambda g: summary[summary["grid_point"] == g].iloc[0]  # noqa: E731
+    where = lambda g: _setting(row(g), grid_keys) if grid_keys else ""  # noqa: E731
+    metrics = [m for m in ("rms_error", "chatter_tv", "max_error", "state_rms_error", "reach_time", "fault_tv")
+               if m in set(t["metric"])]
+    fig = sweep_plots.sobol_figure(t, metrics, gps, point_label=where, confidence=spec.confidence)
+    save_png(fig, f.path / "sensitivity.png", dpi=dpi)
+    conf = f"{100 * spec.confidence:g} %"
+    said = []
+    for m in ("rms_error", "chatter_tv"):
+        part = t[(t["metric"] == m) & (t["grid_point"] == gps[0])].sort_values("ST", ascending=False)
+        if part.empty or not np.isfinite(part["ST"]).any():
+            continue
+        said.append(f"{m}: " + ", ".join(f"`{r['factor']}` {_interval(r, 'ST')}" for _, r in part.head(3).iterrows()))
+    n = int(t["n"].iloc[0])
+    spot = (f" at {where(gps[0])}" if grid_keys and len(gps) == 1 else "")
+    text = (f"**What drives the error**{spot} (total Sobol index ST with its {conf} bootstrap interval, largest "
+            "first): " + "; ".join(said) + "." if said else
+            "**What drives the error**: no Sobol index could be computed (a metric is not finite at some sample).")
+    caption = (f"First-order (S1, solid) and total (ST, hatched) Sobol indices of each random dimension, per metric, "
+               f"from Saltelli's scheme ({n} samples per grid point: N = {spec.sensitivity.n} base rows × (D + 2)), "
+               f"with {conf} bootstrap intervals ({spec.sensitivity.bootstrap} resamples). S1: the share of the "
+               "metric's variance the factor explains alone; ST: with all its interactions. Indices lie in [0, 1]: an "
+               "estimate below 0 at small N is sampling error around a small index (its interval says how small). "
+               + (f"At {where(gps[0])}; every grid point's indices are in sensitivity.csv." if len(gps) == 1 and grid_keys
+                  else "All indices in sensitivity.csv."))
+    return text, ("sensitivity.png", caption)
+
+
+def _failure_facts(summary, best, spec, meta) -> list[str]:
+    """A sentence per `sweep.limits` entry: the failure probability over the grid, with its interval
+    at the best setting, and the samples a `sweep.target_halfwidth` interval would need."""
+    out = []
+    conf = f"{100 * spec.confidence:g} %"
+    for m, limit in spec.limits:
+        col = f"p_exceed_{m}"
+        if col not in summary or not np.isfinite(summary[col]).any():
+            continue
+        p = summary[col]
+        text = (f"P({m} > {limit:g}) is {fmt(p.min())} … {fmt(p.max())} over the grid points; {int((p == 0).sum())} "
+                f"of {len(summary)} have no failing sample (each with n = {int(summary['n_samples'].median())} "
+                f"samples, their {conf} interval still reaches {fmt(summary.loc[p == 0, col + '_hi'].max())})"
+                if (p == 0).any() else
+                f"P({m} > {limit:g}) is {fmt(p.min())} … {fmt(p.max())} over the grid points")
+        if len(best) and "grid_point" in best:
+            row = summary[summary["grid_point"] == best["grid_point"].iloc[0]]
+            if len(row):
+                r = row.iloc[0]
+                text += f"; at the first best setting {_interval(r, col)}"
+        need = f"{col}_n_needed"
+        if spec.target_halfwidth is not None and need in summary:
+            from smojax.study.statistics import samples_for_halfwidth
+
+            worst = int(samples_for_halfwidth(0.5, spec.target_halfwidth, spec.confidence))
+            text += (f". An interval of ±{spec.target_halfwidth:g} at {conf} needs up to "
+                     f"{int(np.nanmax(summary[need]))} samples per grid point at the proportions observed "
+                     f"({worst} at worst, p = 0.5); the study has {meta.get('n_per_point', 'not recorded')}")
+        out.append(text + ".")
+    return out
+
+
+def _sweep_figures(doc, summary, samples, noise_levels, grid_keys, scales, meta, cfg, chatter_limit, path, dpi,
+                   tol, spec):
     cond = _conditions(meta, cfg)
     verdict = sweep_convergence.VERDICT if sweep_convergence.VERDICT in summary else None
     hatch = dict(converged=verdict, tolerance=tol)
@@ -491,7 +682,7 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
         agg = (" Cells are medians over " + ", ".join(f"`{k}`" for k in extra) + ".") if extra else ""
         maps = summary
         if facet is None:  # a noise amplitude drawn per sample: one panel per noise level, not pooled
-            levels_, groups_, how_ = _noise_levels(summary, samples, grid_keys)
+            levels_, groups_, how_ = noise_levels
             if how_:
                 maps, facet = levels_, groups_[0]
                 agg += f" One panel per noise level ({how_}; the panel shows the level's median)."
@@ -513,13 +704,27 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
         fig.suptitle("fraction of samples diverged", fontsize=9)
         save_png(fig, path / "diverged_fraction.png", dpi=dpi)
         doc.fig("diverged_fraction.png", "Fraction of the samples of each grid point that diverged (a "
-                "non-finite value or a state beyond the bound)." + agg + hatched + " " + " ".join(notes))
+                "non-finite value or a state beyond the bound); its Wilson interval is p_diverged_lo, _hi in "
+                "summary.csv." + agg + hatched + " " + " ".join(notes))
+        for m, limit in spec.limits:
+            col = f"p_exceed_{m}"
+            if col not in maps:
+                continue
+            fig, notes = sweep_plots.heatmap_figure(maps, x, y, col, facet=facet, scales=scales, conditions=cond,
+                                                    norm=Normalize(0, 1), cmap="Reds", grid=grid, **hatch)
+            fig.suptitle(f"P({m} > {limit:g})", fontsize=9)
+            fname = f"{col}.png"
+            save_png(fig, path / fname, dpi=dpi)
+            doc.fig(fname, f"Failure probability P({m} > {limit:g}) at each grid point: the share of its samples "
+                    f"whose {m} exceeds the limit `sweep.limits.{m}` (a diverged sample exceeds). Its "
+                    f"{100 * spec.confidence:g} % Wilson interval is {col}_lo, _hi in summary.csv."
+                    + agg + hatched + " " + " ".join(notes))
 
         xd = "observer.delta3" if "observer.delta3" in grid_keys else x
         group = "noise.amplitude" if "noise.amplitude" in grid_keys and xd != "noise.amplitude" else None
         levels, how = summary, ""
         if group is None:
-            levels, groups_, how = _noise_levels(summary, samples, grid_keys)
+            levels, groups_, how = noise_levels
             group = groups_[0] if groups_ and groups_[0] != xd else None
         part, fixed = _fix_other_dims(levels, grid_keys, (xd, group), cfg)
         fig = sweep_plots.error_vs(part, xd, "rms_error", group=group, scales=scales, approx=bool(how))
@@ -528,7 +733,7 @@ def _sweep_figures(doc, summary, samples, grid_keys, scales, meta, cfg, chatter_
                 + (f" for each noise level `{group}`" if group else "") + (f" ({how})" if how else "")
                 + ", shaded p5–p95 over the samples" + (f"; {fixed}" if fixed else "") + ".")
 
-    levels, groups, how = _noise_levels(summary, samples, grid_keys)
+    levels, groups, how = noise_levels
     group = groups[0] if groups else None
     design = [k for k in grid_keys if k not in groups]
     fig = sweep_plots.tradeoff(levels, group=group, colour_by=(design[0] if design and group is None else None),

@@ -63,7 +63,19 @@ def key_label(key: str) -> str:
 
 def label(name: str) -> str:
     """Plot label of a metric (`metrics.METRICS`) or of another summary column; else the name."""
+    m = re.fullmatch(r"p_exceed_(\w+)", name)
+    if m and m.group(1) in BY_NAME:
+        return f"P({m.group(1)} > limit)"
     return BY_NAME[name].label if name in BY_NAME else COLUMN_LABELS.get(name, name)
+
+
+def interval_bars(lo, mid, hi) -> np.ndarray | None:
+    """The (2, n) yerr/xerr of matplotlib's errorbar from an interval's ends (`summarize`'s _lo, _hi
+    columns); an end past the samples (±∞) or unknown draws no bar on that side. None: no interval."""
+    lo, mid, hi = (np.asarray(a, float) for a in (lo, mid, hi))
+    err = np.stack([mid - lo, hi - mid])
+    err[~np.isfinite(err)] = 0.0
+    return err if np.any(err > 0) else None
 
 
 def metric_label(col: str) -> str:
@@ -270,7 +282,7 @@ def draw_conditions(ax, x: str, y: str | None, *, gamma2=None, m1=None, dt=None,
             ax.contour(GX, GY, R, levels=[lim], colors="black", linewidths=1.2, linestyles=ls)
             ax.set_xlim(x0, x1)
             ax.set_ylim(y0, y1)
-            what = (f"RK4 stability limit dt·ρ₁m₁/δ₃ = {lim:g} (reference; the semi-implicit scheme has none)"
+            what = (f"RK4 stability limit dt·ρ₁m₁/δ₃ = {lim:g} (reference only: the study's observer update has none)"
                     if ref else f"{scheme or 'explicit'} stability limit dt·ρ₁m₁/δ₃ = {lim:g}")
             handles.append(Line2D([], [], color="black", ls=ls, label="dt$\\rho_1 m_1/\\delta_3$ = " + f"{lim:g}"
                                   + (" (RK4, for reference)" if ref else "; hatched: past it")))
@@ -332,25 +344,31 @@ def heatmap_figure(summary, x, y, value, *, facet=None, scales=None, conditions=
 
 
 def error_vs(summary, x: str, metric: str = "rms_error", *, group=None, ax=None, scales=None, approx=False):
-    """Median of `metric` against grid dimension x, one line per value of `group`, p5–p95 bands shaded.
+    """Median of `metric` against grid dimension x, one line per value of `group`, p5–p95 bands shaded,
+    the median's confidence interval as error bars where the summary has it (`m_p50_lo`, `m_p50_hi`).
     approx: the group values are bin medians of a random parameter (labelled "≈")."""
     fig, ax = _ax(ax, figsize=(5.6, 3.2))
     colours = plt.get_cmap("plasma")
     gv = facet_values(summary, group)
     for j, g in enumerate(gv):
         part = summary if g is None else summary[summary[group] == g]
-        part = part.groupby(x, as_index=False)[[f"{metric}_p5", f"{metric}_p50", f"{metric}_p95"]].median()
+        ci = [f"{metric}_p50_lo", f"{metric}_p50_hi"] if f"{metric}_p50_lo" in part else []
+        part = part.groupby(x, as_index=False)[[f"{metric}_p5", f"{metric}_p50", f"{metric}_p95", *ci]].median()
         part = part.sort_values(x)
         c = colours(0.1 + 0.75 * j / max(1, len(gv) - 1)) if g is not None else "tab:blue"
         lab = "median" if g is None else f"{key_label(group)} {'≈' if approx else '='} {fmt(g)}"
         ax.plot(part[x], part[f"{metric}_p50"], "o-", color=c, ms=3, lw=1.2, label=lab)
+        bars = interval_bars(*(part[c_] for c_ in (ci[0], f"{metric}_p50", ci[1]))) if ci else None
+        if bars is not None:
+            ax.errorbar(part[x], part[f"{metric}_p50"], yerr=bars, fmt="none", ecolor=c, elinewidth=0.9, capsize=2)
         ax.fill_between(part[x], part[f"{metric}_p5"], part[f"{metric}_p95"], color=c, alpha=0.18, lw=0)
     ax.set_xscale(_scale(x, scales, summary[x].to_numpy(float)))
     lo = summary[[f"{metric}_p5", f"{metric}_p50"]].to_numpy(float)
     if np.all(lo[np.isfinite(lo)] > 0) and np.isfinite(lo).any():
         ax.set_yscale("log")
     ax.set(xlabel=key_label(x), ylabel=label(metric),
-           title=f"{metric}: median, band p5–p95 over the samples")
+           title=f"{metric}: median" + (" with its interval" if f"{metric}_p50_lo" in summary else "")
+           + ", band p5–p95 over the samples")
     ax.legend(loc="best")
     return fig
 
@@ -369,7 +387,8 @@ def pareto_mask(cost1, cost2) -> np.ndarray:
 
 def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None,
              x="chatter_tv_p50", y="rms_error_p50", approx=False):
-    """Precision against chattering: each grid point one marker (median chatter_tv, median rms_error);
+    """Precision against chattering: each grid point one marker (median chatter_tv, median rms_error),
+    with the medians' confidence intervals as thin error bars where the summary has them;
     the Pareto front (no point better in both) drawn per value of `group` (e.g. the noise level);
     markers coloured by `colour_by` (a grid dimension) when `group` is None."""
     fig, ax = _ax(ax, figsize=(5.6, 3.6))
@@ -387,6 +406,11 @@ def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None
         else:
             ax.scatter(part[x], part[y], color=c, s=16, alpha=0.75, marker=markers[j % len(markers)],
                        label=lab or None)
+        bars = {a: interval_bars(part[f"{col}_lo"], part[col], part[f"{col}_hi"])
+                for a, col in (("xerr", x), ("yerr", y)) if f"{col}_lo" in part}
+        if any(b is not None for b in bars.values()):
+            ax.errorbar(part[x], part[y], **bars, fmt="none", ecolor=c if g is not None else "0.5", elinewidth=0.6,
+                        alpha=0.5, zorder=1)
         front = part[pareto_mask(part[x], part[y])].sort_values(x)
         ax.step(front[x], front[y], where="post", color="black" if g is None else c, lw=1.2)
         ax.scatter(front[x], front[y], s=42, facecolors="none", edgecolors="black", lw=0.8,
@@ -403,4 +427,45 @@ def tradeoff(summary, *, group=None, colour_by=None, ax=None, chatter_limit=None
     ax.set(xlabel=metric_label(x), ylabel=metric_label(y),
            title="precision against chattering")
     ax.legend(loc="best")
+    return fig
+
+
+def sobol_figure(table: pd.DataFrame, metrics, grid_points, point_label=None, confidence: float = 0.95):
+    """What drives the error: one bar chart per metric of a sensitivity table (`study.sensitivity.indices`:
+    a row per grid point, metric and factor), first-order S1 (solid) and total ST (hatched) index of
+    each factor, with their bootstrap intervals as error bars; one group of bars per grid point of
+    `grid_points` (labelled by `point_label(gp)`)."""
+    metrics = [m for m in metrics if m in set(table["metric"])]
+    n = len(metrics)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols + 0.6, 2.9 * rows), layout="constrained", squeeze=False)
+    factors = list(dict.fromkeys(table["factor"]))
+    width = 0.8 / (2 * len(grid_points))
+    colours = plt.get_cmap("tab10")
+    for ax, m in zip(axes.ravel(), metrics):
+        for k, g in enumerate(grid_points):
+            part = table[(table["metric"] == m) & (table["grid_point"] == g)].set_index("factor").reindex(factors)
+            pos = np.arange(len(factors)) + (2 * k - len(grid_points) + 0.5) * width
+            for off, idx, hatch in ((0.0, "S1", None), (width, "ST", "///")):
+                v = part[idx].to_numpy(float)
+                err = interval_bars(part[f"{idx}_lo"], v, part[f"{idx}_hi"])
+                ax.bar(pos + off, np.nan_to_num(v), width, color=colours(k), alpha=0.9 if hatch is None else 0.45,
+                       hatch=hatch, edgecolor="black", lw=0.4, yerr=err, capsize=2, error_kw=dict(lw=0.7),
+                       label=(f"{idx}" + (f" {point_label(g)}" if point_label and len(grid_points) > 1 else ""))
+                       if k == 0 or len(grid_points) > 1 else None)
+        ax.axhline(0, color="0.3", lw=0.6)
+        if not np.isfinite(table.loc[table["metric"] == m, "ST"].to_numpy(float)).any():
+            ax.text(0.5, 0.5, "no indices: the metric is not\nfinite at some sample", transform=ax.transAxes,
+                    ha="center", va="center", fontsize=7, color="0.4")
+        ax.set_xticks(np.arange(len(factors)), [key_label(f) for f in factors], rotation=30, ha="right",
+                      rotation_mode="anchor", fontsize=7)
+        ax.set_ylim(min(-0.05, ax.get_ylim()[0]), max(1.0, ax.get_ylim()[1]))
+        ax.set_title(f"{m}", fontsize=9)
+        ax.set_ylabel("Sobol index")
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    axes[0, 0].legend(fontsize=6, loc="upper left")
+    fig.suptitle(f"what drives each metric: first-order S1 and total ST indices, {100 * confidence:g} % "
+                 "bootstrap intervals", fontsize=9)
     return fig

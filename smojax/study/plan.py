@@ -9,8 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smojax.study import convergence
-from smojax.config import ConfigError
+from smojax.study import convergence, sensitivity
+from smojax.config import ConfigError, statistics
 from smojax.config.experiment import Experiment
 from smojax.dynamics.sampled import implicit_discretisation
 from smojax.dynamics.schemes import implicit_alternative, sliding_gains, stability_ratio
@@ -63,6 +63,7 @@ class Plan:
     n_steps: int
     max_delay: int = 0  # the largest sensor.delay of any sample: the length of the compiled delay buffer
     convergence: "convergence.Spec | None" = None  # [sweep] convergence: the rerun at dt/2, dt/4
+    statistics: statistics.Statistics = statistics.Statistics()  # [sweep] confidence, limits, …
 
     @property
     def n_samples(self) -> int:
@@ -103,9 +104,10 @@ def plan(cfg: dict, chunk_size: int | None = None, dtype: str | None = None, sav
     """
     exp = Experiment(cfg)
     exp.design  # system, decoupling, gains: bad input fails here, before anything is written
-    study = parse_study(cfg, exp.base_params())
-    check_size(study)
     sw = cfg.get("sweep", {})
+    stats = statistics.parse(cfg)
+    study = sensitivity.design(parse_study(cfg, exp.base_params()), stats.sensitivity, sw.get("n_per_point"))
+    check_size(study)
     saved_sw = (saved or {}).get("sweep", {})
     cs = _choose("sweep.chunk_size", chunk_size, sw.get("chunk_size"), saved_sw.get("chunk_size"),
                  DEFAULT_CHUNK, _check_chunk)
@@ -126,8 +128,11 @@ def plan(cfg: dict, chunk_size: int | None = None, dtype: str | None = None, sav
         grid={d.key: d.spec() for d in study.grid}, random={d.key: d.spec() for d in study.random},
         convergence=conv.resolved() if conv is not None else None).items()
         if v is not None}
+    given = stats.resolved()  # only the keys the study gives: an older study's saved config stays the same
+    resolved["sweep"].update({k: v for k, v in given.items() if k in sw})
     return Plan(cfg=resolved, exp=exp, study=study, chunk_size=cs, dtype=dt, n_steps=n_steps,
-                max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg["sensor"]["delay"]))), convergence=conv)
+                max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg["sensor"]["delay"]))), convergence=conv,
+                statistics=stats)
 
 
 def check_measurement_dims(cfg: dict, study) -> None:

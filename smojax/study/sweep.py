@@ -40,7 +40,7 @@ from tqdm import tqdm
 from smojax.engine import distributed
 from smojax.engine import store as results
 from smojax.numerics import float64
-from smojax.study import sweep_convergence
+from smojax.study import sensitivity, sweep_convergence
 from smojax.study import resume as sweep_resume
 from smojax.study.analysis import summarize
 from smojax.config import ConfigError
@@ -218,7 +218,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
         if samples is None:
             samples = sweep_resume.read_samples(work, p)
             results.write_parquet(work / "samples.parquet", samples)
-        summary = summarize(samples, p.study.grid_table())
+        summary = summarize(samples, p.study.grid_table(), p.statistics)
         written = ["samples.parquet", "summary.csv"]
         if p.convergence is not None:
             conv = sweep_convergence.rows(work, p, samples)
@@ -227,6 +227,11 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
             summary = verdicts = sweep_convergence.with_verdict(summary, conv, p.convergence.tolerance)
             written.append(sweep_convergence.TABLE)
         results.write_text(work / "summary.csv", summary.to_csv(index=False))
+        if p.statistics.sensitivity is not None:
+            results.write_text(work / sensitivity.TABLE, sensitivity.indices(
+                samples, [d.key for d in p.study.random], p.statistics.sensitivity, p.statistics.confidence,
+                [d.key for d in p.study.grid]).to_csv(index=False))
+            written.append(sensitivity.TABLE)
         meta = write_meta(True, n_diverged=int(samples["diverged"].sum()))
         results.claim(work, "sweep", written)
         if finish is not None:
