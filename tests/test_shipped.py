@@ -54,6 +54,9 @@ def tiny(cfg: dict) -> dict:
     sw = c.get("sweep")
     if sw:
         sw["n_per_point"] = 1 if "compare" in sw else 2
+        if "sensitivity" in sw:  # the Saltelli design sets n_per_point: the smallest base sample count
+            sw.pop("n_per_point")
+            sw["sensitivity"].update(n=8, bootstrap=10)
         sw.pop("chunk_size", None)
         sw.pop("convergence", None)  # the reruns at dt/2 and dt/4 have tests of their own
         for table in [sw, *(v for k in ("variant", "law") for v in (sw.get(k) or {}).values())]:

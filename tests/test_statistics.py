@@ -122,3 +122,29 @@ def test_best_setting_says_whether_it_is_distinguishable_and_on_the_edge():
     assert not best["distinguishable"] and sorted(map(int, best["ties"].split())) == [0, 1]
     apart = best_settings(summ[summ["grid_point"] != order[1]], ["observer.rho1"], chatter_limit=np.inf).iloc[0]
     assert apart["distinguishable"] and apart["ties"] == str(order[0])
+
+
+def test_convergence_with_n_reruns_a_floor_and_a_stated_confidence():
+    """`[sweep] convergence = { n, floor }`: n reruns per grid point; a change below the absolute floor
+    counts as none (a large relative change of a negligible error is not integrator-limited); the
+    sign test's confidence that a grid point's median change is below the tolerance."""
+    from smojax.study import convergence
+    from smojax.study import sweep_convergence as sc
+
+    spec = convergence.parse({"seed": 1, "sweep": {"convergence": {"n": 5, "floor": 1e-4}}})
+    assert spec.per_point(64) == 5 and spec.per_point(3) == 3 and spec.floor == 1e-4
+    assert spec.resolved() == {"n": 5, "tolerance": 0.1, "seed": 1, "floor": 1e-4}
+    with pytest.raises(ConfigError, match="fraction or n"):
+        convergence.parse({"sweep": {"convergence": {"n": 5, "fraction": 0.1}}})
+    rows = {"sample": np.arange(10), "grid_point": np.repeat([0, 1], 5)}
+    for m in sc.CHECKED:  # grid point 0: every change 1 %; grid point 1: 30 % of an error of 1e-5
+        dt2 = np.where(rows["grid_point"] == 0, 1.0, 1e-5)
+        rows[m + "_dt"], rows[m + "_dt2"] = dt2 * np.where(rows["grid_point"] == 0, 1.01, 1.3), dt2
+        rows[m + "_change"] = sc.relative_change(rows[m + "_dt"], rows[m + "_dt2"])
+        rows[m + "_change_quarter"] = rows[m + "_change"]
+    conv = pd.DataFrame(rows)
+    strict, floored = sc.verdict(conv, 0.1), sc.verdict(conv, 0.1, floor=1e-4)
+    assert strict["converged"].tolist() == [True, False] and floored["converged"].tolist() == [True, True]
+    assert strict["converged_samples"].tolist() == [5, 0]
+    np.testing.assert_allclose(strict["median_confidence"], [1 - 0.5 ** 5, 0.0])
+    np.testing.assert_allclose(floored["rms_error_change"], strict["rms_error_change"])  # the change as measured

@@ -136,14 +136,22 @@ def tolerance(f: Folder) -> float:
     return float(tol) if isinstance(tol, (int, float)) and not isinstance(tol, bool) else TOLERANCE
 
 
+def floor(f: Folder) -> float:
+    """The convergence check's absolute floor: meta.json's record, else the config's, else 0 (none)."""
+    conv = f.meta.get("convergence") if isinstance(f.meta.get("convergence"), dict) else {}
+    v = conv.get("floor", config_value(f.cfg, "sweep.convergence.floor"))
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 else 0.0
+
+
 def _with_convergence(f: Folder, rebuilt: pd.DataFrame, written: pd.DataFrame | None) -> pd.DataFrame:
     """The rebuilt summary with the convergence verdict of convergence.parquet (the sweep's
     `sweep_convergence.with_verdict`); where that file is unreadable, the verdict columns of
     summary.csv as written, if it has them. A study without the check: `rebuilt` as it is."""
     conv = sweep_convergence.read_rows(f.path)
     if conv is not None:
-        return sweep_convergence.with_verdict(rebuilt, conv, tolerance(f))
-    cols = sweep_convergence.verdict_columns()
+        return sweep_convergence.with_verdict(rebuilt, conv, tolerance(f), floor(f))
+    cols = [c for c in sweep_convergence.verdict_columns() if written is None or c in written
+            or c not in ("converged_samples", "median_confidence")]  # a summary.csv from before those
     if (f.path / sweep_convergence.TABLE).exists() or isinstance(f.meta.get("convergence"), dict):
         if written is not None and set(cols) <= set(written.columns) and "grid_point" in written:
             f.notes.append(f"{sweep_convergence.TABLE} is missing or damaged; the convergence verdict is taken "
@@ -188,7 +196,7 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
     chatter_limit, headline = _sweep_findings(body, summary, levels, grid_keys, meta, cfg, chatter_limit, path, spec)
     tol = tolerance(f)
     if sweep_convergence.VERDICT in summary:
-        headline += " " + _convergence_headline(summary, meta, cfg, tol)
+        headline += " " + _convergence_headline(summary, meta, cfg, tol, spec)
         _convergence_section(body, summary, grid_keys, meta, tol)
     elif isinstance(meta.get("convergence"), dict) and not complete:
         headline += (" The convergence check (`sweep.convergence`) runs when every chunk is done: until then no "
@@ -366,7 +374,22 @@ def _headline(best, groups, summary, levels, grid_keys, meta, cfg, how, spec) ->
     return text
 
 
-def _convergence_headline(summary, meta, cfg, tol) -> str:
+def _convergence_confidence(summary, spec) -> str:
+    """"; at 95 % confidence at most 4.6 % of …": the Clopper–Pearson bound on the share of the study's
+    samples that are not converged, from the rerun samples that are (where the summary says)."""
+    if "converged_samples" not in summary:
+        return ""
+    from smojax.study.statistics import clopper_pearson
+
+    k, n = int(summary["converged_samples"].sum()), int(summary["convergence_samples"].sum())
+    if n == 0:
+        return ""
+    _, hi = clopper_pearson(n - k, n, spec.confidence)
+    return (f"; {k} of the {n} rerun samples are, so at {100 * spec.confidence:g} % confidence at most "
+            f"{100 * float(hi):.2g} % of the study's samples are not (Clopper–Pearson)")
+
+
+def _convergence_headline(summary, meta, cfg, tol, spec) -> str:
     """How many grid points are converged, and what that means for the others."""
     conv = summary[sweep_convergence.VERDICT].astype(bool)
     n, k = len(conv), int(conv.sum())
@@ -375,6 +398,10 @@ def _convergence_headline(summary, meta, cfg, tol) -> str:
     how = (f"every checked metric of the {per} sample{'s' if per != 1 else ''} per grid point rerun at dt/2 changes "
            f"by less than {100 * tol:g} %" if per else f"every checked metric changes by less than {100 * tol:g} % "
            "at dt/2")
+    fl = rec.get("floor")
+    if fl:
+        how += f", or by less than {fl:g} in its own unit"
+    how += _convergence_confidence(summary, spec)
     if k == n:
         return (f"**Convergence**: all {n} grid points are converged ({how}): the numbers are the observer's, "
                 "not the integrator's.")
@@ -396,6 +423,8 @@ def _convergence_section(doc, summary, grid_keys, meta, tol, max_rows=30):
     worst_q = t[[m + "_change_quarter" for m in CHECKED]].max(axis=1)
     t = t.drop(columns=[m + "_change_quarter" for m in CHECKED])
     t["worst dt/2 → dt/4"] = worst_q
+    if "median_confidence" in summary:  # the sign test's confidence that the median change is below the tolerance
+        t["P(median < tol)"] = summary["median_confidence"].map(lambda v: "–" if not np.isfinite(v) else f"{100 * v:.3g} %")
     shown, more = t, ""
     if len(t) > max_rows:  # the integrator-limited ones first, worst change first
         worst = t[[m + "_change" for m in CHECKED]].max(axis=1).fillna(np.inf)
@@ -415,7 +444,11 @@ def _convergence_section(doc, summary, grid_keys, meta, tol, max_rows=30):
               + ": the largest relative change |m(dt) − m(dt/2)| / |m(dt/2)| over the grid point's rerun samples "
               f"(the same samples, draws and noise, only the step refined), converged when every one is below "
               f"{100 * tol:g} %; the worst change from dt/2 to dt/4 beside it. A sample that diverges at one step "
-              "and not the other changes by ∞. Per-sample values in convergence.parquet." + more)
+              "and not the other changes by ∞."
+              + (" P(median < tol): the sign test's confidence that the grid point's median change is below the "
+                 "tolerance, from how many of its rerun samples are (one of one: 50 %; five of five: 96.9 %)."
+                 if "median_confidence" in summary else "")
+              + " Per-sample values in convergence.parquet." + more)
 
 
 def _conditions(meta, cfg):
@@ -651,7 +684,7 @@ def _failure_facts(summary, best, spec, meta) -> list[str]:
             row = summary[summary["grid_point"] == best["grid_point"].iloc[0]]
             if len(row):
                 r = row.iloc[0]
-                text += f"; at the first best setting {_interval(r, col)}"
+                text += f"; at the best setting of the table's first row {_interval(r, col)}"
         need = f"{col}_n_needed"
         if spec.target_halfwidth is not None and need in summary:
             from smojax.study.statistics import samples_for_halfwidth

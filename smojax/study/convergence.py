@@ -170,22 +170,46 @@ def _rate(result: dict) -> str:
 
 # ---------------------------------------------------------------- a study's [sweep] convergence table
 
-OPTIONS = ("fraction", "tolerance", "seed")
+OPTIONS = ("fraction", "n", "tolerance", "floor", "seed")
 
 
 @dataclass(frozen=True)
 class Spec:
-    fraction: float
+    """fraction or n: the share of each grid point's samples rerun, or their number; tolerance: the
+    relative change dt → dt/2 below which a metric counts as converged; floor: an absolute change
+    (in each metric's own unit: the fault's for rms_error and max_error, the fault's per second for
+    chatter_tv, the state's for state_rms_error) below which it counts as converged whatever its
+    relative size, so that a large relative change of a negligible error is not called
+    integrator-limited (0: none)."""
+    fraction: float | None
     tolerance: float
     seed: int
+    n: int | None = None
+    floor: float = 0.0
 
     def resolved(self) -> dict:
-        """The table as the saved config holds it (every option filled in)."""
-        return dict(fraction=self.fraction, tolerance=self.tolerance, seed=self.seed)
+        """The table as the saved config holds it (every option filled in; floor where it is set)."""
+        out = dict(fraction=self.fraction) if self.n is None else dict(n=self.n)
+        out.update(tolerance=self.tolerance, seed=self.seed)
+        if self.floor:
+            out["floor"] = self.floor
+        return out
 
     def per_point(self, n_per_point: int) -> int:
-        """Samples rerun per grid point: ceil(fraction × n_per_point), at least one."""
-        return max(1, min(n_per_point, math.ceil(self.fraction * n_per_point - 1e-9)))
+        """Samples rerun per grid point: n, or ceil(fraction × n_per_point); at least one, at most all."""
+        k = self.n if self.n is not None else math.ceil(self.fraction * n_per_point - 1e-9)
+        return max(1, min(n_per_point, k))
+
+
+def median_confidence(converged, reruns) -> np.ndarray:
+    """The sign test's confidence that a grid point's median change is below the tolerance, from
+    `converged` of its `reruns` samples below it: P(fewer than `converged` of `reruns` fair coin
+    flips), i.e. 1 − the p-value of "the median change is at or above the tolerance" (one rerun
+    that converged: 50 %; five of five: 96.9 %)."""
+    from scipy import stats
+
+    k, n = np.asarray(converged, float), np.asarray(reruns, float)
+    return np.where(n > 0, stats.binom.cdf(k - 1, n, 0.5), np.nan)
 
 
 def _number(v) -> bool:
@@ -201,13 +225,20 @@ def parse(cfg: dict) -> Spec | None:
         raise ConfigError(f"'sweep.convergence' = {raw!r} must be a table, e.g. convergence = {{ fraction = 0.05 }} "
                           "(optional: tolerance = 0.1, seed = 1)")
     check_keys(raw, OPTIONS, "sweep.convergence")
-    if "fraction" not in raw:
-        raise ConfigError("'sweep.convergence' needs fraction: the share of each grid point's samples rerun at dt/2 "
-                          "and dt/4, e.g. convergence = { fraction = 0.05 }")
-    f = raw["fraction"]
-    if not _number(f) or not 0 < f <= 1:
+    if ("fraction" in raw) == ("n" in raw):
+        raise ConfigError("'sweep.convergence' needs fraction or n (not both): the share of each grid point's samples "
+                          "rerun at dt/2 and dt/4, e.g. convergence = { fraction = 0.05 }, or their number, "
+                          "convergence = { n = 5 }")
+    f, n = raw.get("fraction"), raw.get("n")
+    if f is not None and (not _number(f) or not 0 < f <= 1):
         raise ConfigError(f"'sweep.convergence.fraction' = {f!r} must be a number in (0, 1] (at least one sample "
                           "per grid point is rerun)")
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise ConfigError(f"'sweep.convergence.n' = {n!r} must be an integer ≥ 1 (samples rerun per grid point)")
+    floor = raw.get("floor", 0.0)
+    if not _number(floor) or floor < 0:
+        raise ConfigError(f"'sweep.convergence.floor' = {floor!r} must be a number ≥ 0 (an absolute change, in each "
+                          "metric's own unit, below which it counts as converged)")
     tol = raw.get("tolerance", TOLERANCE)
     if not _number(tol) or not tol > 0:
         raise ConfigError(f"'sweep.convergence.tolerance' = {tol!r} must be a number > 0 (the relative change "
@@ -215,7 +246,7 @@ def parse(cfg: dict) -> Spec | None:
     seed = raw.get("seed", cfg.get("seed", 0))
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"'sweep.convergence.seed' = {seed!r} must be an integer")
-    return Spec(fraction=float(f), tolerance=float(tol), seed=seed)
+    return Spec(fraction=None if f is None else float(f), tolerance=float(tol), seed=seed, n=n, floor=float(floor))
 
 
 # ---------------------------------------------------------------- which samples

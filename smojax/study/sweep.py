@@ -224,7 +224,8 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
             conv = sweep_convergence.rows(work, p, samples)
             results.claim(work, "sweep", [sweep_convergence.TABLE])
             results.write_parquet(work / sweep_convergence.TABLE, conv)
-            summary = verdicts = sweep_convergence.with_verdict(summary, conv, p.convergence.tolerance)
+            summary = verdicts = sweep_convergence.with_verdict(summary, conv, p.convergence.tolerance,
+                                                                        p.convergence.floor)
             written.append(sweep_convergence.TABLE)
         results.write_text(work / "summary.csv", summary.to_csv(index=False))
         if p.statistics.sensitivity is not None:

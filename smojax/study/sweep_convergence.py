@@ -51,7 +51,7 @@ from smojax.engine import store as results
 from smojax.engine.runner import ChunkRunner
 from smojax.study.chunks import Engine, chunk_frame
 from smojax.study.plan import plan
-from smojax.study.convergence import CHECKED, TOLERANCE, refined, subset
+from smojax.study.convergence import CHECKED, TOLERANCE, median_confidence, refined, subset
 
 FACTORS = (2, 4)                  # the refined runs, dt/2 and dt/4 (`convergence.refined`)
 TABLE = "convergence.parquet"
@@ -183,26 +183,40 @@ def rows(out: Path, p, samples: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(frame)
 
 
-def verdict(conv: pd.DataFrame, tolerance: float) -> pd.DataFrame:
+def verdict(conv: pd.DataFrame, tolerance: float, floor: float = 0.0) -> pd.DataFrame:
     """Per grid point of the rows `conv`: convergence_samples, each checked metric's largest change
-    over its samples (dt → dt/2, and dt/2 → dt/4), converged."""
+    over its samples (dt → dt/2, and dt/2 → dt/4), converged (every metric's largest change below
+    the tolerance, a change below the absolute `floor` counting as none), converged_samples (the
+    rerun samples whose every metric changes by less than the tolerance or the floor) and
+    median_confidence (`convergence.median_confidence`)."""
+    counted = {}  # each sample's change, 0 where the absolute change is below the floor
+    for m in CHECKED:
+        small = (conv[m + SUFFIX[1]] - conv[m + SUFFIX[2]]).abs().to_numpy(float) < floor
+        counted[m] = np.where(small, 0.0, conv[m + "_change"].to_numpy(float))
+    with np.errstate(invalid="ignore"):
+        ok = np.all([counted[m] < tolerance for m in CHECKED], axis=0)
+    conv = conv.assign(_ok=ok, **{f"_counted_{m}": counted[m] for m in CHECKED})
     g = conv.groupby("grid_point", sort=True)
     size = g.size()
     out = pd.DataFrame({"grid_point": size.index.to_numpy(np.int64), "convergence_samples": size.to_numpy()})
     for suffix in ("_change", "_change_quarter"):
         for m in CHECKED:
             out[m + suffix] = g[m + suffix].max().to_numpy(np.float64)  # NaN (both diverged) skipped
-    changes = out[[m + "_change" for m in CHECKED]].to_numpy(float)
-    out[VERDICT] = np.all(changes < tolerance, axis=1)  # NaN, ∞: not converged
+    worst = np.stack([g[f"_counted_{m}"].max().to_numpy(np.float64) for m in CHECKED], axis=1)  # NaN skipped
+    out[VERDICT] = np.all(worst < tolerance, axis=1)  # NaN, ∞: not converged
+    k = g["_ok"].sum().to_numpy(np.int64)
+    out["converged_samples"] = k
+    out["median_confidence"] = median_confidence(k, out["convergence_samples"].to_numpy())
     return out
 
 
-def with_verdict(summary: pd.DataFrame, conv: pd.DataFrame | None, tolerance: float) -> pd.DataFrame:
+def with_verdict(summary: pd.DataFrame, conv: pd.DataFrame | None, tolerance: float,
+                 floor: float = 0.0) -> pd.DataFrame:
     """`summary` (`analysis.summarize`) with the verdict columns of `verdict` appended; a grid point
     without rerun rows has convergence_samples 0 and is not converged. conv None: summary as it is."""
     if conv is None:
         return summary
-    v = verdict(conv, tolerance)
+    v = verdict(conv, tolerance, floor)
     out = summary.drop(columns=[c for c in verdict_columns() if c in summary]).merge(v, on="grid_point", how="left")
     out["convergence_samples"] = out["convergence_samples"].fillna(0).astype(np.int64)
     out[VERDICT] = out[VERDICT].astype("boolean").fillna(False).astype(bool)
@@ -211,7 +225,8 @@ def with_verdict(summary: pd.DataFrame, conv: pd.DataFrame | None, tolerance: fl
 
 def verdict_columns() -> list[str]:
     """The columns `with_verdict` adds to a summary, in order."""
-    return ["convergence_samples", *(m + s for s in ("_change", "_change_quarter") for m in CHECKED), VERDICT]
+    return ["convergence_samples", *(m + s for s in ("_change", "_change_quarter") for m in CHECKED), VERDICT,
+            "converged_samples", "median_confidence"]
 
 
 def read_rows(folder: Path) -> pd.DataFrame | None:
