@@ -296,6 +296,9 @@ def parser() -> argparse.ArgumentParser:
             sp.add_argument("--force", action="store_true", help="run even if the design checks fail")
             sp.add_argument("--no-report", action="store_true",
                             help="write the results without drawing their report (smojax report DIR draws it later)")
+            sp.add_argument("--max-memory", metavar="SIZE", default=None,
+                            help="refuse a computation estimated to need more memory than this (e.g. 16G; "
+                                 "default: half of this machine's)")
 
     r = sub.add_parser("run", help="one scenario, with traces and figures")
     common(r)
@@ -373,6 +376,11 @@ def main(argv=None) -> int:
     try:
         with contextlib.ExitStack() as held:  # what a command holds while it runs: its folder's lock
             args.hold = held.enter_context
+            if getattr(args, "max_memory", None) is not None:
+                from smojax.study import memory
+
+                memory.set_limit(memory.parse_size(args.max_memory))
+                held.callback(memory.set_limit, None)
             return args.func(args)
     except user_errors() as exc:
         # ValueError covers the paper's assumptions (system.AssumptionError)
@@ -385,11 +393,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("terminated" if terminated else "interrupted", file=sys.stderr)
         return 128 + signal.SIGTERM if terminated else 130
-    except MemoryError:
-        print("error: out of memory; make the computation smaller (solver.t_final, solver.dt, sweep.chunk_size, "
-              "tune.train) and run again", file=sys.stderr)
-        return 2
     except Exception as exc:  # noqa: BLE001  (a bug: one line here, the traceback in a file)
+        if isinstance(exc, MemoryError) or "RESOURCE_EXHAUSTED" in str(exc):  # XLA's out of memory
+            what = (str(exc).strip().splitlines() or [""])[0][:200]
+            print(f"error: out of memory{' (' + what + ')' if what else ''}; make the computation smaller "
+                  "(solver.t_final, solver.dt, sweep.chunk_size, tune.train) and run again", file=sys.stderr)
+            return 2
         print(f"error: {_bug_report(args, exc)}", file=sys.stderr)
         return EXIT_BUG
     finally:

@@ -368,3 +368,26 @@ def test_deeply_nested_toml_is_refused_in_one_line(tmp_path, capsys, text):
     assert main(["run", str(f)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "nested more than 24 deep" in err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", EX61, "--set", "solver.t_final=1e9"], "recorded steps × 19 trace columns"),
+    (["tune", str(Path(EX61).parents[1] / "tune/ex61_noise.toml"), "--set", "tune.train=1000000000000"],
+     "tune.train = 1,000,000,000,000 samples"),
+])
+def test_a_computation_too_big_for_memory_is_refused_with_the_figure(tmp_path, capsys, argv, message):
+    from smojax.cli import main
+
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "TiB of memory" in err and "--max-memory" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_max_memory_lowers_and_raises_the_limit(tmp_path, capsys):
+    from smojax.cli import main
+
+    assert main(["run", EX61, "--max-memory", "1K", "--out", str(tmp_path / "out")]) == 2
+    assert "above the --max-memory limit (1 KiB)" in capsys.readouterr().err
+    assert main(["run", EX61, "--max-memory", "lots"]) == 2
+    assert "give a size such as 16G" in capsys.readouterr().err

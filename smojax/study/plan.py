@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smojax.study import convergence, sensitivity
+from smojax.study import convergence, memory, sensitivity
 from smojax.config import ConfigError, statistics
 from smojax.config.experiment import Experiment
 from smojax.dynamics.sampled import implicit_discretisation
@@ -22,16 +22,6 @@ DTYPES = ("float64", "float32")
 MAX_SAMPLES = 10**8  # the sample table of a study is held in memory once, when it is assembled
 
 
-def _memory() -> int | None:
-    """Physical memory in bytes (None where the platform does not say)."""
-    import os
-
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 def check_size(study: Study) -> None:
     """Refuse a study whose sample table would not fit: the rows (sample, grid point, each varied
     key, each metric, 8 bytes a number) are built in memory about three times over (the drawn
@@ -40,7 +30,7 @@ def check_size(study: Study) -> None:
 
     n = study.n_samples
     need = 3 * n * 8 * (2 + len(study.dims) + len(NAMES))
-    have = _memory()
+    have = memory.physical()
     if n > MAX_SAMPLES or (have is not None and need > have // 2):
         gib = lambda b: f"{b / 2**30:,.3g} GiB"  # noqa: E731
         raise ConfigError(

@@ -16,6 +16,7 @@ from smojax.engine import store as results
 from smojax.engine.programs import compile_program
 from smojax.numerics import float64
 from smojax.config.experiment import Experiment
+from smojax.study import memory
 from smojax.dynamics.metrics import NAMES
 
 
@@ -74,6 +75,10 @@ def run(cfg: dict, out: Path | None, overwrite: bool = False, finish: Callable[[
     stream = sys.stderr if stream is None else stream
     exp = Experiment(cfg)
     exp.design  # builds system, decoupling and design: bad input fails here
+    n_rec, cols = exp.n_steps // exp.record_every(), memory.trace_floats(exp)
+    memory.check(2 * n_rec * cols * 8, f"{n_rec:,} recorded steps × {cols} trace columns × 8 bytes, on the device "
+                 "and in the table", "shorten solver.t_final, or record fewer steps (output.record_dt = a multiple "
+                 "of solver.dt)")
     if out is not None:
         results.check_target(Path(out), overwrite=overwrite)  # refused or read-only: before simulating
     warn = exp.warning()

@@ -52,6 +52,7 @@ from smojax.numerics import float64
 from smojax.config import ConfigError
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, Experiment
+from smojax.study import memory
 from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.metrics import FLOAT_METRICS
 from smojax.dynamics.schemes import SCHEMES
@@ -285,6 +286,10 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
     exp.design  # bad input fails here, before anything is written
     base = exp.base_params()
     spec = parse_tune(cfg, base)
+    carry = memory.carry_floats(exp)
+    memory.check(spec.train * exp.n_steps * carry * 8, f"tune.train = {spec.train:,} samples × {exp.n_steps:,} steps × "
+                 f"about {carry} carry floats × 8 bytes kept for the gradient", "use a smaller tune.train or a "
+                 "shorter solver.t_final")
     sweep = {"random": (cfg.get("sweep") or {}).get("random", {}), "n_per_point": spec.train + spec.validate}
     study = parse_study(dict(cfg, sweep=sweep), base) if sweep["random"] else Study((), (), sweep["n_per_point"], cfg["seed"])
     if out is not None:
