@@ -203,7 +203,7 @@ def sweep_report(f: Folder, dpi: int, chatter_limit: float | None) -> tuple[Doc,
                      "grid point is known to be converged.")
     _sweep_figures(body, summary, samples, levels, grid_keys, scales, meta, cfg, chatter_limit, path, dpi, tol, spec)
     drives = _sensitivity(f, samples, summary, grid_keys, spec, dpi)
-    doc.answer(headline + (" " + drives[0] if drives else "") + " " + implementation(cfg))
+    doc.answer((drives[0] + " " if drives else "") + headline + " " + implementation(cfg))  # a Sobol study: its answer first
     for w in (f.meta or {}).get("warnings") or []:
         doc.warn(str(w))  # the pre-run warnings, under the headline
     if drives:
@@ -341,16 +341,16 @@ def _headline(best, groups, summary, levels, grid_keys, meta, cfg, how, spec) ->
     parts = []
     for _, r in best.head(4).iterrows():
         where = (", ".join(f"{key_label(g)} ≈ {fmt(r[g])}" for g in groups) + ": ") if groups else ""
-        ok = "" if r["meets_limit"] else " (none meets the chatter limit: the smoothest)"
+        ok = "" if r["meets_limit"] or not design else " (none meets the chatter limit: the smoothest)"
         if "converged" in r and not bool(r["converged"]):
             ok += " — not converged at dt/2: integrator-limited"
-        parts.append(f"{where}{_setting(r, design)} (median rms_error {_interval(r, 'rms_error_p50')}, chatter_tv "
+        parts.append(f"{where}{_setting(r, design) + ' ' if design else ''}(median rms_error {_interval(r, 'rms_error_p50')}, chatter_tv "
                      f"{fmt(r['chatter_tv_p50'])} /s){ok}{_tie_text(r, levels, design)}{_edge_text(r)}")
     more = f"; {len(best) - 4} more levels in the table" if len(best) > 4 else ""
     conf = f"{100 * spec.confidence:g} %"
-    what = "Best setting" if design else "At the study's one design"  # no design dimension: nothing to choose
-    text = (f"**{what}" + (" per noise level" if groups else "") + f"** (median rms_error with its {conf} "
-            "interval): " + "; ".join(parts) + more + ".")
+    what = ("Best setting" + (" per noise level" if groups else "") if design  # no design dimension: nothing chosen
+            else "Per noise level" if groups else "At the study's design")
+    text = f"**{what}** (median rms_error with its {conf} interval): " + "; ".join(parts) + more + "."
     breaks = []
     div = summary["diverged_fraction"].fillna(0) > 0
     if div.any():
