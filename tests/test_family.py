@@ -119,7 +119,7 @@ def test_relative_degree_failure_is_a_family_verdict():
 @pytest.mark.parametrize("seed", range(1))
 def test_search_with_two_disturbances_matches_the_disturbance_direction(seed):
     rng = np.random.default_rng(100 + seed)
-    plant, T0, S0 = _paper_form_plant(rng, 5, 4, 2, cancel_general=True)
+    plant, _, _ = _paper_form_plant(rng, 5, 4, 2, cancel_general=True)
     amp = np.array([[1.0, 0.5], [2.0, 1.0]])                # one direction: Assumption 4.6 can hold
     fs = search(plant, disturbance=amp)
     assert fs.member is not None and fs.member.ok, fs.verdict

@@ -817,7 +817,7 @@ def propose_super_twisting(m: tuple, rates: TrackRates) -> dict:
 
 def _levant_text(m: float, c: float) -> str:
     if c <= 0:
-        return f"for C = 0 any k1, k2 > 0 meet it"
+        return "for C = 0 any k1, k2 > 0 meet it"
     k1, k2 = synthesis.levant_gains(m, c)
     return f"gains that meet it for this C: k1 = {num(k1)}, k2 = {num(k2)}"
 
