@@ -4,7 +4,9 @@ seed, chunks, devices, versions, timings, the conditions drawn), the best-settin
 the figures (`sweep_plots`): heatmap_rms_error.png and heatmap_chatter_tv.png (median over the two
 leading grid dimensions, one panel per value of a third, with ρ₁ = γ₂ and the stability curve
 dt·ρ₁m₁/δ₃ = limit), diverged_fraction.png, error_vs_delta3.png (per noise level, p5–p95 bands),
-tradeoff.png (precision against chattering, Pareto fronts), rms_error_histogram.png. When the noise
+tradeoff.png (precision against chattering, Pareto fronts; both with the medians' confidence intervals
+as error bars), rms_error_histogram.png, p_exceed_<metric>.png per `[sweep] limits` entry, and for a
+`[sweep.sensitivity]` study sensitivity.png (the Sobol indices per metric) under the headline. When the noise
 amplitude is drawn per sample rather than gridded, the noise levels are terciles of the draws
 (`analysis.binned_summary`).
 

@@ -1,7 +1,9 @@
 """The analysis of a study's sample rows, shared by `smojax sweep` (summary.csv) and `smojax report`.
 
-- `summarize`: the one summary of a study, a row per grid point (what summary.csv holds);
-- `best_settings`, `default_chatter_limit`, `scenario_keys`: the best setting per scenario;
+- `summarize`: the one summary of a study, a row per grid point (what summary.csv holds), with the
+  confidence intervals of its statistics and the failure probabilities (`statistics`);
+- `best_settings`, `default_chatter_limit`, `scenario_keys`: the best setting per scenario, whether
+  it is distinguishable from the others, whether it lies on the grid's edge;
 - `binned_summary`: the summary per level of a parameter drawn per sample (e.g. the noise amplitude);
 - `fmt`: the compact number format of tables and labels.
 

@@ -17,7 +17,9 @@ Results folder:
   study.json           the same config as JSON; --resume refuses a folder made from another config
   chunks/chunk_NNNNN.parquet   one per finished chunk, written atomically as it completes
   samples.parquet      sample, grid_point, one column per varied key, the metrics, diverged
-  summary.csv          per grid point: grid values, n_samples, diverged_fraction, m_mean/std/p5/p50/p95
+  summary.csv          per grid point: grid values, n_samples, diverged_fraction, m_mean/std/p5/p50/p95,
+                       then their intervals and failure probabilities (`analysis.summarize`)
+  sensitivity.csv      with [sweep.sensitivity]: the Sobol indices (`sensitivity.indices`)
   meta.json            versions, devices, dtype, timings, grid, random, m1, stability limit, γ₂, complete
 With `[sweep] convergence = { fraction = … }` (`sweep_convergence`), also convergence/ (the rerun
 chunks at dt/2 and dt/4), convergence.parquet (a row per rerun sample), the verdict columns of
