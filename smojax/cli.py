@@ -219,6 +219,23 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def cmd_worst(args) -> int:
+    cfg = _load(args)
+    out = _out(args, cfg)
+    _jax_setup()
+    from smojax.study.worst import worst
+
+    _admissible(cfg, args.force)
+    res = worst(cfg, out, overwrite=args.overwrite, finish=_report(args))
+    w, r = res["worst"], res["random_search"]["worst"]
+    print(f"{cfg['name']}: worst {res['method']} objective {w['objective']:.4g} ({res['simulations']:.0f} simulations), "
+          f"random search {r['objective']:.4g} ({res['random_search']['simulations']:.0f}), nominal "
+          f"{res['nominal']['objective']:.4g}; at dt/2 the worst case's metrics change by "
+          + ", ".join(f"{k} {100 * res['convergence'][k]:.2g} %" for k in res["convergence"]["values"]))
+    print(_where(args, out))
+    return 0
+
+
 def cmd_report(args) -> int:
     from smojax.report.folder import read_folder
 
@@ -339,6 +356,11 @@ def parser() -> argparse.ArgumentParser:
     t = sub.add_parser("tune", help="tune observer parameters by gradient descent through the simulation")
     common(t)
     t.set_defaults(func=cmd_tune)
+
+    w = sub.add_parser("worst", help="the worst case inside the [sweep.random] uncertainty, by gradient ascent "
+                                     "through the simulation, beside a random search of the same budget")
+    common(w)
+    w.set_defaults(func=cmd_worst)
 
     rp = sub.add_parser("report", help="(re)draw the report of a results folder",
                         description="(Re)draw report.md and report.html of a results folder from its files, "

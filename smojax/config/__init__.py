@@ -122,7 +122,10 @@ _STATIC: dict[str, dict[str, tuple]] = {
         "frequency": ("float", 1.0, None),
         "K": ("matrix", None, None),
     },
-    "plant": {"x0": ("vector", None, None)},
+    # physical: the true plant's parameters where they differ from the model's (system.physical), for one
+    # run with model mismatch: the plant runs with them, the observer keeps the model (a study's
+    # system.physical.<name> dimension does the same per sample)
+    "plant": {"x0": ("vector", None, None), "physical": ("table", {}, None)},
     "observer": {
         "L1": ("matrix", None, None), "L2": ("matrix", None, None),
         "F1": ("matrix", None, None), "F2": ("matrix", None, None),
@@ -191,8 +194,9 @@ _STATIC: dict[str, dict[str, tuple]] = {
     },
     "sweep": {"*": ("any", None, None)},  # validated by smojax.config.study and smojax.study.compare
     "tune": {"*": ("any", None, None)},   # validated by smojax.study.tune
+    "worst": {"*": ("any", None, None)},  # validated by smojax.config.worst
 }
-FREE = ("sweep", "tune")  # sections whose tables their own modules validate
+FREE = ("sweep", "tune", "worst")  # sections whose tables their own modules validate
 
 
 def _entry(p: Param) -> tuple:

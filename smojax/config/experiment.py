@@ -201,6 +201,7 @@ class Experiment:
         check_shapes(d, self.decoupled)
         check_signals(self.cfg, self.system)
         check_measurement(self.cfg, self.system)
+        self.plant_physical()
         self.grid  # a graded grid that cannot be built fails here
         return d
 
@@ -320,8 +321,18 @@ class Experiment:
                 k: f(np.broadcast_to(c["sensor"][k], self.system.matrices()["C"].shape[:1])) for k in ("lsb", "bias")}),
             sample_period=f(c["observer"]["sample_period"]),
             key=np.asarray(sample_key(c["seed"], 0)),
-            physical={k: f(v) for k, v in self.system.params.items()},
+            physical={k: f(v) for k, v in self.plant_physical().items()},
         )
+
+    def plant_physical(self) -> dict:
+        """The true plant's physical parameters: the model's (system.physical) with [plant] physical over
+        them (model mismatch; the observer keeps the model). An unknown name is refused."""
+        true = self.cfg["plant"].get("physical") or {}
+        unknown = sorted(set(true) - set(self.system.params))
+        if unknown:
+            raise ConfigError(f"plant.physical: unknown parameter(s) {unknown} for plant {self.system.name!r}; "
+                              f"known: {', '.join(sorted(self.system.params)) or 'none'}")
+        return {**self.system.params, **{k: float(v) for k, v in true.items()}}
 
 
 def sample_key(seed: int, index):

@@ -186,15 +186,7 @@ class Study:
             draw_key = jax.random.fold_in(key, DRAW_TAG)
             for d in self.random:
                 cols[d.key] = _draw(d.dist, _as_args(d.args), jax.random.fold_in(draw_key, zlib.crc32(d.key.encode())))
-        params = dict(base)
-        for d in self.dims:
-            old = jnp.asarray(get_path(params, d.path))
-            leaf, x = old.astype(_real()), cols[d.key]
-            if d.index is None:
-                new = leaf * x if d.relative else jnp.full_like(leaf, x)
-            else:
-                new = leaf.at[d.index].set(leaf[d.index] * x if d.relative else x)
-            params = set_path(params, d.path, new.astype(old.dtype))
+        params = set_values(self.dims, cols, base)
         params["key"] = key
         return cols, params
 
@@ -223,6 +215,22 @@ class Study:
             if d.path == ("dt",):
                 return d.leaf_range()[0]
         return base_dt
+
+
+def set_values(dims: Sequence[Dim], cols: Mapping, base: dict) -> dict:
+    """Traceable: a copy of the params `base` with each dimension's leaf set from its number in
+    `cols` ({key: scalar}, as `Study.sample` draws them): the value, or nominal × factor when the
+    dimension is relative; a whole-array key sets (or scales) every element."""
+    params = dict(base)
+    for d in dims:
+        old = jnp.asarray(get_path(params, d.path))
+        leaf, x = old.astype(_real()), cols[d.key]
+        if d.index is None:
+            new = leaf * x if d.relative else jnp.full_like(leaf, x)
+        else:
+            new = leaf.at[d.index].set(leaf[d.index] * x if d.relative else x)
+        params = set_path(params, d.path, new.astype(old.dtype))
+    return params
 
 
 def _as_args(args):

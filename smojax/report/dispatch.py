@@ -30,6 +30,7 @@ from smojax.report.folder import Folder, read_folder
 from smojax.report.run import run_report
 from smojax.report.sweep import sweep_report
 from smojax.report.tune import tune_report
+from smojax.report.worst import worst_report
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ REPORTS.register(Renderer("run", lambda f, dpi, _limit: run_report(f, dpi)))
 REPORTS.register(Renderer("sweep", sweep_report, tables=("best_settings.csv",)))
 REPORTS.register(Renderer("compare", compare_report))
 REPORTS.register(Renderer("tune", tune_report))
+REPORTS.register(Renderer("worst", worst_report))
 
 
 def make_report(out_dir, *, chatter_limit: float | None = None, dpi: int = plots.DPI) -> Path:
