@@ -220,11 +220,15 @@ def cmd_tune(args) -> int:
 
 
 def cmd_worst(args) -> int:
+    from smojax.engine import store as results
+
     cfg = _load(args)
     out = _out(args, cfg)
     _jax_setup()
-    from smojax.study.worst import worst
+    from smojax.study.worst import prepare, worst
 
+    prepare(cfg)  # a bad [worst] table is refused before the design checks
+    results.check_target(out, overwrite=args.overwrite)
     _admissible(cfg, args.force)
     res = worst(cfg, out, overwrite=args.overwrite, finish=_report(args))
     w, r = res["worst"], res["random_search"]["worst"]

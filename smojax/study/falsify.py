@@ -10,9 +10,10 @@ The objective is Σ weight × metric of the simulated run; a diverged run counts
   worst cases sit on the bounds (the largest amplitude, the largest mismatch), where a sigmoid's
   gradient vanishes and the ascent could only approach them; the projected step reaches them
   exactly. Round 0 starts at the nominal point and at uniform draws; each restart is a fresh round
-  of uniform draws. The budget is counted in forward simulations: each gradient evaluation costs
-  starts × (its measured time / a forward batch's measured time), and a round stops before the next
-  step would exceed its share.
+  of uniform draws. The budget is counted in forward simulations: a gradient batch costs
+  starts × c, c the median ratio of a gradient batch's measured time to a forward batch's over
+  three interleaved pairs (their simulations charged too), and a round stops before its next step
+  and its final forward evaluation would exceed its share of the budget.
 - **CMA-ES** (`cma_search`), the derivative-free fallback for a law or scheme without a usable
   gradient (a discontinuous injection, a quantised sensor) and for discrete keys (`choice`): the
   `cma` package, N. Hansen's reference implementation of the covariance-matrix-adaptation evolution
@@ -42,6 +43,9 @@ import numpy as np
 from smojax.config.experiment import Experiment, sample_key
 from smojax.config.study import set_values
 from smojax.config.worst import SEARCHED_METRICS, WorstSpec
+
+
+CALIBRATION = 3  # forward/gradient pairs timed for the gradient's cost (charged to the search's budget)
 
 
 def noise_seed(tag: str, seed: int, i: int) -> int:
@@ -100,6 +104,16 @@ class Problem:
     def gradient(self, s, keys):
         return self._call("gradient", jnp.asarray(s, float), keys)
 
+    def gradient_cost(self, s, keys) -> float:
+        """What one gradient batch is worth in forward batches: the median ratio of their measured
+        times over `CALIBRATION` interleaved pairs (interleaved, so that a machine's changing load
+        falls on both), at least 1."""
+        ratios = []
+        for _ in range(CALIBRATION):
+            t_f = _timed(self.forward, s, keys)[1]
+            ratios.append(_timed(self.gradient, s, keys)[1] / t_f)
+        return max(float(np.median(ratios)), 1.0)
+
     def compile(self, gradient: bool) -> None:
         S, d = self.spec.starts, len(self.spec.boxes)
         s, keys = jnp.zeros((S, d)), self.keys([0] * S)
@@ -144,9 +158,10 @@ def gradient_search(prob: Problem, progress=None) -> Search:
         upd, state = opt.update(-jnp.nan_to_num(g) * mask, state, s)  # ascent; a diverged start stops
         return optax.projections.projection_box(optax.apply_updates(s, upd), 0.0, 1.0), state
 
-    search, costs, t_fwd = Search("gradient"), [], None
+    search = Search("gradient")
     share = spec.budget / spec.rounds
     t0 = time.perf_counter()
+    cost = None
     for r in range(spec.rounds):
         s = rng.uniform(size=(S, d))
         if r == 0:
@@ -155,29 +170,24 @@ def gradient_search(prob: Problem, progress=None) -> Search:
         seeds = [noise_seed("gradient", spec.seed, r * S + j) for j in range(S)]
         keys = prob.keys(seeds)
         start = search.simulations
-        if t_fwd is None:  # what one forward batch takes: the unit of the budget
-            _, t_fwd = _timed(prob.forward, s, keys)
-            search.simulations += S
+        if cost is None:
+            cost = prob.gradient_cost(s, keys)
+            search.simulations += CALIBRATION * S * (1 + cost)
         state, step = opt.init(s), 0
-        while True:
-            cost = costs[-1] if costs else 1.0
-            if step and search.simulations - start + S * cost + S > share:
-                break
-            ((J, m), g), t = _timed(prob.gradient, s, keys)
-            costs.append(max(t / t_fwd, 1.0))
-            search.simulations += S * costs[-1]
+        while search.simulations - start + S * cost + S <= share:
+            (J, m), g = prob.gradient(s, keys)
+            search.simulations += S * cost
             prob.record(search, s, seeds, J, m, round=r, start=np.arange(S), step=step)
             s, state = update(s, state, g)
             step += 1
-        (J, m), t = _timed(prob.forward, s, keys)
-        t_fwd = min(t_fwd, t)
+        J, m = prob.forward(s, keys)
         search.simulations += S
         prob.record(search, s, seeds, J, m, round=r, start=np.arange(S), step=step)
         if progress:
             progress(f"gradient round {r + 1}/{spec.rounds}: {step} steps, worst objective so far "
                      f"{search.best()['objective']:.4g} ({search.simulations:.0f} simulations)")
     search.seconds = time.perf_counter() - t0
-    search.gradient_cost = float(np.median(costs))
+    search.gradient_cost = cost
     return search
 
 

@@ -80,15 +80,21 @@ def paths(search: Search) -> list[dict]:
 
 
 def bounds_at(cfg: dict, trace: pd.DataFrame | None = None) -> dict:
-    """The paper's bounds at one case: (4.12) ρ₁ > γ₂ and (4.13) ρ₂ > γ₁ + γ₂ as `smojax design`
-    states them (γ₂ the fault's bound, γ₁ the matched disturbance's), and, from a trace, the
-    largest |f_a| against ρ₁."""
-    from smojax.study.checks import check_design
+    """The paper's bounds at one case: Lemma 4.7's (4.12) ρ₁ > γ₂ and (4.13) ρ₂ > γ₁ + γ₂ as
+    `smojax design` states them (γ₂ the fault's bound over the horizon, γ₁ the matched
+    disturbance's, Assumption 4.6), and, from a trace, the largest |f_a| against ρ₁."""
+    from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
+    from smojax.study.checks import Bounds, disturbance_matching, switching_gain_checks
 
-    rep = check_design(copy.deepcopy(cfg))
-    out = {c.name: {"status": c.status, "detail": c.detail} for c in rep.checks if c.name.startswith(("(4.12)", "(4.13)"))}
-    out["gamma1"], out["gamma2"] = rep.bounds.get("gamma1"), rep.bounds.get("gamma2")
-    out["rho1"], out["rho2"] = cfg["observer"]["rho1"], cfg["observer"]["rho2"]
+    exp = Experiment(copy.deepcopy(cfg))
+    fault = cfg["fault"]
+    fp = {k: fault.get(k, v) for k, v in FAULT_DEFAULTS.items()}
+    g2, how = FAULTS[fault["kind"]].bound(fp, cfg["solver"]["t_final"])
+    match = disturbance_matching(exp.decoupled, cfg["disturbance"]["amplitude"])
+    b = Bounds(gamma1=match.gamma1, gamma2=float(g2), gamma3=math.nan, gamma4=math.nan, gamma2_how=how)
+    out = {c.name: {"status": c.status, "detail": c.detail}
+           for c in switching_gain_checks(exp.design, b, match, fault["kind"], fp)}
+    out.update(gamma1=match.gamma1, gamma2=float(g2), rho1=cfg["observer"]["rho1"], rho2=cfg["observer"]["rho2"])
     if trace is not None:
         fa = float(np.nanmax(np.abs(trace["fault"].to_numpy())))
         out["max_abs_fault"] = fa
@@ -96,14 +102,20 @@ def bounds_at(cfg: dict, trace: pd.DataFrame | None = None) -> dict:
     return out
 
 
+def prepare(cfg: dict) -> tuple[Experiment, WorstSpec]:
+    """The experiment and its [worst] search, validated: bad input fails here, before anything is
+    simulated or written."""
+    exp = Experiment(cfg)
+    exp.design
+    return exp, parse_worst(cfg, exp.base_params())
+
+
 def worst(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
           finish: Callable[[Path], object] | None = None) -> dict:
     """Search the worst case of the [worst] table, with its random-search baseline; write the results
     folder `out` (and what `finish(folder)` adds: the CLI's report) unless it is None."""
-    exp = Experiment(cfg)
-    exp.design  # bad input fails here, before anything is written
+    exp, spec = prepare(cfg)
     base = exp.base_params()
-    spec = parse_worst(cfg, base)
     if out is not None:
         results.check_target(Path(out), overwrite=overwrite)
     say = (lambda text: print(text, file=stream)) if progress else None
