@@ -33,6 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--metrics", nargs="+", default=["max_error", "rms_error"])
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--json", default=None)
+    ap.add_argument("--random-multiple", type=int, default=5, help="also a random search of this many budgets (0: none)")
     args = ap.parse_args(argv)
     out = []
     for metric in args.metrics:
@@ -47,10 +48,10 @@ def main(argv=None) -> int:
             prob.spec = dataclasses.replace(spec, seed=seed)
             g = SEARCHES[spec.method](prob)
             r = random_search(prob)
-            r5 = random_search(prob, 5 * spec.budget)
+            r5 = random_search(prob, args.random_multiple * spec.budget) if args.random_multiple else None
             row = dict(metric=metric, seed=seed, gradient=g.best()["objective"], gradient_simulations=g.simulations,
                        gradient_cost=g.gradient_cost, random=r.best()["objective"], random_simulations=r.simulations,
-                       random_5x=r5.best()["objective"], gradient_seconds=g.seconds, random_seconds=r.seconds)
+                       random_5x=r5.best()["objective"] if r5 else float("nan"), gradient_seconds=g.seconds, random_seconds=r.seconds)
             out.append(row)
             print(json.dumps(row), file=sys.stderr)
     print("| metric | seed | gradient worst | simulations (gradient) | cost of a gradient [forward sims] | "

@@ -51,7 +51,7 @@ record_dt = 0.01
 "disturbance.phase[0,0]" = { uniform = [0.0, 6.283185307179586] }
 [worst]
 metric = "state_rms_error"
-budget = 400
+budget = 600
 starts = 4
 seed = 1
 restarts = 0
@@ -91,7 +91,7 @@ def test_worst_case_of_a_linear_plant_is_found_within_one_percent(linear_folder)
     assert w["objective"] == pytest.approx(best, rel=1e-2) and w["objective"] <= best * (1 + 1e-9)
     assert w["values"]["disturbance.amplitude[0,0]"] == pytest.approx(1.5, rel=1e-2)
     assert abs((w["values"]["disturbance.phase[0,0]"] - phase + math.pi / 2) % math.pi - math.pi / 2) < 0.01 * 2 * math.pi
-    assert res["random_search"]["simulations"] == 400 and res["simulations"] <= 400 + 1e-9
+    assert res["random_search"]["simulations"] == 600 and res["simulations"] <= 600 + 1e-9
     assert res["random_search"]["worst"]["objective"] <= w["objective"]
 
 
@@ -115,7 +115,7 @@ def test_worst_folder_holds_the_contract_and_the_worst_case_as_a_run(linear_fold
     (('[worst]', '"solver.t_final" = { uniform = [0.1, 0.2] }\n[worst]'), "static"),
     (('[worst]', '"observer.delta3" = { uniform = [5.0, 20.0] }\n[tune.params."observer.delta3"]\n'
                  'bounds = [1.0, 100.0]\n[worst]'), "is searched and 'observer.delta3' is tuned"),
-    (("budget = 400", "budget = 0"), "'worst.budget' = 0 must be a positive integer"),
+    (("budget = 600", "budget = 0"), "'worst.budget' = 0 must be a positive integer"),
 ])
 def test_bad_worst_tables_are_refused_with_nothing_written(tmp_path, capsys, edit, message):
     out = tmp_path / "out"

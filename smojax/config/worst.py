@@ -8,6 +8,8 @@
     starts = 64                 # starts searched at once (one vectorised batch)
     seed = 1                    # the starting points, the random-search draws and the noise sequences
     restarts = 1                # fresh rounds of starts after the first (the budget is split evenly)
+    screen = 0.25               # the share of a round's budget spent on uniform draws whose worst
+                                #   `starts` the ascent starts from (0: uniform starts, the nominal first)
     learning_rate = 0.05        # Adam's step in the unit box of the uncertainty
     method = "auto"             # "gradient" | "cma" (derivative-free); auto: gradient where the
                                 #   injection law and the scheme are differentiable, else cma
@@ -41,7 +43,8 @@ from smojax.config.experiment import PARAM_PATHS
 from smojax.config.study import _ELEMENT, Dim, parse_study
 from smojax.registry import check_keys
 
-WORST_KEYS = ("metric", "budget", "starts", "seed", "restarts", "learning_rate", "method", "quantile", "keys")
+WORST_KEYS = ("metric", "budget", "starts", "seed", "restarts", "learning_rate", "method", "quantile", "keys",
+              "screen")
 SEARCHED_METRICS = ("rms_error", "max_error", "chatter_tv", "state_rms_error")
 METHODS = ("auto", "gradient", "cma")
 _TUNE_OPTIONS = ("bounds", "scale", "start")  # a [tune.params] entry's own keys (smojax/study/tune.py)
@@ -95,6 +98,7 @@ class WorstSpec:
     seed: int
     restarts: int
     learning_rate: float
+    screen: float           # share of a gradient round's budget screened by uniform draws
     method: str             # "gradient" | "cma" (auto resolved)
     quantile: float
     boxes: tuple            # Box, one per searched key
@@ -122,6 +126,13 @@ def _int(key, v, lo):
 def _positive(key, v):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > 0:
         raise ConfigError(f"'worst.{key}' = {v!r} must be a number > 0")
+    return float(v)
+
+
+def _share(v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+        raise ConfigError(f"'worst.screen' = {v!r} must be a number in [0, 1) (the share of each round's budget "
+                          "screened by uniform draws before the ascent)")
     return float(v)
 
 
@@ -240,6 +251,7 @@ def parse_worst(cfg: dict, base: dict) -> WorstSpec:
     seed = _int("seed", t.get("seed", cfg.get("seed", 0)), 0)
     return WorstSpec(weights=_weights(t.get("metric", "max_error")), budget=budget, starts=starts, seed=seed,
                      restarts=restarts, learning_rate=_positive("learning_rate", t.get("learning_rate", 0.05)),
+                     screen=_share(t.get("screen", 0.25)),
                      method=method, quantile=float(quantile), boxes=boxes)
 
 

@@ -95,6 +95,26 @@ def toml_block(tuned: dict, cfg: dict) -> str:
     return "\n".join([to_toml({"observer": observer}).strip() if observer else "[observer]", *loose])
 
 
+def _robust_section(doc: Doc, res: dict) -> None:
+    """objective = "worst": the robust design against the nominally tuned one, at their typical and
+    their held-out worst case."""
+    rb = res["robust"]
+    d, m = rb["designs"], rb["metric"]
+    doc.answer(f"**The design that survives the worst case** ({', '.join(f'`{k}` = {fmt(x)}' for k, x in d['robust']['params'].items())}): "
+               f"held-out worst `{m}` {fmt(d['robust']['worst'])} against the nominally tuned design's "
+               f"{fmt(d['nominal']['worst'])}; typical {fmt(d['robust']['typical'])} against {fmt(d['nominal']['typical'])}.")
+    rows = [{"design": name, **{k: v for k, v in x["params"].items()}, f"typical {m} (mean)": x["typical"],
+             "± (sem)": x["typical_sem"], f"held-out worst {m}": x["worst"]} for name, x in d.items()]
+    doc.table(pd.DataFrame(rows), f"Each design at its typical case (the mean over the {res['validate']} held-out "
+                                  f"samples) and at its worst case found by a fresh search (seed {rb['held_out_seed']}, "
+                                  f"{rb['method']}, budget {rb['budget']} simulations). The robust design minimises "
+                                  "the largest metric over a growing set of worst cases, one searched per round; the "
+                                  "nominal one the mean over the training samples.")
+    doc.table(pd.DataFrame([{"round": i, **r["design"], f"worst {m} found": r["worst"]}
+                            for i, r in enumerate(rb["rounds"])]),
+              "Each round's design and the worst case the search found for it (added to the set).")
+
+
 def tune_report(f: Folder, dpi: int, chatter_limit: float | None = None) -> tuple[Doc, str]:
     """The document of a tune folder and its title; draws its figures into the folder."""
     from smojax.study.convergence import implementation, verdict
@@ -105,6 +125,8 @@ def tune_report(f: Folder, dpi: int, chatter_limit: float | None = None) -> tupl
     keys = list(res["params"])
     best = res["runs"][res["best_run"]]
     doc.h(1, f"Tune {study_name(f)}")
+    if "robust" in res:
+        _robust_section(doc, res)
     v = best["validation"]
     head = (f"**Tuned** ({', '.join(f'`{k}` = {fmt(x)}' for k, x in res['tuned'].items())}): validation "
             f"objective {fmt(v['objective'])} ± {fmt(v['objective_sem'])} (standard error), rms_error "

@@ -6,14 +6,17 @@ The objective is Σ weight × metric of the simulated run; a diverged run counts
 
 - **Gradient ascent** (`gradient_search`): Adam (optax) on the objective, differentiated through the
   whole checkpointed scan, every start of a round moving at once, each step projected back onto the
-  box (`optax.projections.projection_box`). Projection rather than a sigmoid/tanh reparametrisation:
+  box (`optax.projections.projection_box`). Each round first screens `screen` × its share of the
+  budget in uniform draws (with their own noise sequences) and starts the ascent from the worst
+  `starts` of them: at least as bad as a random search of that size, then improved by gradient. Projection rather than a sigmoid/tanh reparametrisation:
   worst cases sit on the bounds (the largest amplitude, the largest mismatch), where a sigmoid's
   gradient vanishes and the ascent could only approach them; the projected step reaches them
   exactly. Round 0 starts at the nominal point and at uniform draws; each restart is a fresh round
   of uniform draws. The budget is counted in forward simulations: a gradient batch costs
   starts × c, c the median ratio of a gradient batch's measured time to a forward batch's over
-  three interleaved pairs (their simulations charged too), and a round stops before its next step
-  and its final forward evaluation would exceed its share of the budget.
+  three interleaved pairs (their simulations charged too), and a round takes as many steps as its
+  share of the budget leaves room for beside its final forward evaluation, Adam's rate decaying
+  (cosine) to 1/20 over them.
 - **CMA-ES** (`cma_search`), the derivative-free fallback for a law or scheme without a usable
   gradient (a discontinuous injection, a quantised sensor) and for discrete keys (`choice`): the
   `cma` package, N. Hansen's reference implementation of the covariance-matrix-adaptation evolution
@@ -77,26 +80,29 @@ class Problem:
     """The batch objective of the unit coordinates: `forward(s, keys)` → (J, metrics) and
     `gradient(s, keys)` → ((J, metrics), dJ/ds), each over a batch of points, compiled once."""
 
-    def __init__(self, exp: Experiment, spec: WorstSpec):
-        self.spec, self.base = spec, exp.base_params()
-        sim = exp.simulator(checkpoint=True)
+    def __init__(self, exp: Experiment, spec: WorstSpec, base: dict | None = None):
+        self.spec = spec
+        self.base = exp.base_params() if base is None else base  # the design searched (an argument: a
+        sim = exp.simulator(checkpoint=True)                      # robust tuning changes it, not the program)
         dims = [b.dim for b in spec.boxes]
 
-        def one(s, key):
-            p = set_values(dims, {b.key: b.value(s[i]) for i, b in enumerate(spec.boxes)}, self.base)
+        def one(s, key, base):
+            p = set_values(dims, {b.key: b.value(s[i]) for i, b in enumerate(spec.boxes)}, base)
             m = sim(dict(p, key=key))[0]
             return sum(w * m[k] for k, w in spec.weights), {k: m[k] for k in SEARCHED_METRICS}
 
-        self._fns = {"forward": jax.vmap(one), "gradient": jax.vmap(jax.value_and_grad(one, has_aux=True))}
+        self._fns = {"forward": jax.vmap(one, in_axes=(0, 0, None)),
+                     "gradient": jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=(0, 0, None))}
         self._compiled: dict = {}
         self.nominal_s = np.array([b.coordinate(b.nominal) for b in spec.boxes])
+        self.one = one
 
     def _call(self, name, s, keys):
         """A batch of `starts` points through the function compiled ahead for that shape, so that no
         timed call includes its compilation."""
         if name not in self._compiled:
-            self._compiled[name] = jax.jit(self._fns[name]).lower(s, keys).compile()
-        return self._compiled[name](s, keys)
+            self._compiled[name] = jax.jit(self._fns[name]).lower(s, keys, self.base).compile()
+        return self._compiled[name](s, keys, self.base)
 
     def forward(self, s, keys):
         return self._call("forward", jnp.asarray(s, float), keys)
@@ -151,40 +157,60 @@ def gradient_search(prob: Problem, progress=None) -> Search:
     d = len(spec.boxes)
     rng = np.random.default_rng([spec.seed, 0])
     mask = jnp.asarray([b.choices is None for b in spec.boxes], float)  # a discrete key is drawn, not moved
-    opt = optax.adam(spec.learning_rate)
 
-    @jax.jit
-    def update(s, state, g):
-        upd, state = opt.update(-jnp.nan_to_num(g) * mask, state, s)  # ascent; a diverged start stops
-        return optax.projections.projection_box(optax.apply_updates(s, upd), 0.0, 1.0), state
+    def ascent(n):
+        """Adam over n steps, its rate decaying (cosine) to 1/20 so that the last steps settle."""
+        opt = optax.adam(optax.cosine_decay_schedule(spec.learning_rate, max(n, 1), alpha=0.05))
+
+        @jax.jit
+        def update(s, state, g):
+            upd, state = opt.update(-jnp.nan_to_num(g) * mask, state, s)  # ascent; a diverged start stops
+            return optax.projections.projection_box(optax.apply_updates(s, upd), 0.0, 1.0), state
+        return opt, update
 
     search = Search("gradient")
     share = spec.budget / spec.rounds
     t0 = time.perf_counter()
     cost = None
+    drawn = 0  # points drawn so far (each its own noise sequence)
     for r in range(spec.rounds):
-        s = rng.uniform(size=(S, d))
-        if r == 0:
-            s[0] = prob.nominal_s
-        s = jnp.asarray(s)
-        seeds = [noise_seed("gradient", spec.seed, r * S + j) for j in range(S)]
-        keys = prob.keys(seeds)
         start = search.simulations
+        s, seeds = [], []  # the round's pool: the screening draws (round 0: the nominal case first)
+        for b in range(max(1, int(spec.screen * share) // S)):
+            sb = rng.uniform(size=(S, d))
+            if r == 0 and b == 0:
+                sb[0] = prob.nominal_s
+            sd = [noise_seed("gradient", spec.seed, drawn + j) for j in range(S)]
+            drawn += S
+            if spec.screen > 0:
+                J, m = prob.forward(jnp.asarray(sb), prob.keys(sd))
+                search.simulations += S
+                prob.record(search, sb, sd, J, m, round=r, start=np.arange(b * S, (b + 1) * S), step=-1)
+            s.append(sb)
+            seeds += sd
+        s = np.concatenate(s)
+        if spec.screen > 0:  # the ascent starts from the pool's worst `starts` points
+            pool = [x for x in search.rows if x["round"] == r and x["step"] == -1]
+            top = np.argsort(-_rank(np.array([x["objective"] for x in pool])), kind="stable")[:S]
+            s, seeds = s[top], [seeds[i] for i in top]
+        s = jnp.asarray(s)
+        keys = prob.keys(seeds)
         if cost is None:
             cost = prob.gradient_cost(s, keys)
             search.simulations += CALIBRATION * S * (1 + cost)
-        state, step = opt.init(s), 0
-        while search.simulations - start + S * cost + S <= share:
+        n = max(0, math.floor((share - (search.simulations - start) - S) / (S * cost)))
+        opt, update = ascent(n)
+        state = opt.init(s)
+        for step in range(n):
             (J, m), g = prob.gradient(s, keys)
             search.simulations += S * cost
             prob.record(search, s, seeds, J, m, round=r, start=np.arange(S), step=step)
             s, state = update(s, state, g)
-            step += 1
         J, m = prob.forward(s, keys)
         search.simulations += S
-        prob.record(search, s, seeds, J, m, round=r, start=np.arange(S), step=step)
+        prob.record(search, s, seeds, J, m, round=r, start=np.arange(S), step=n)
         if progress:
-            progress(f"gradient round {r + 1}/{spec.rounds}: {step} steps, worst objective so far "
+            progress(f"gradient round {r + 1}/{spec.rounds}: {n} steps, worst objective so far "
                      f"{search.best()['objective']:.4g} ({search.simulations:.0f} simulations)")
     search.seconds = time.perf_counter() - t0
     search.gradient_cost = cost

@@ -34,6 +34,7 @@ and the costs), tune.parquet (one row per run and step), and the report (report.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import sys
@@ -57,10 +58,12 @@ from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.metrics import FLOAT_METRICS
 from smojax.dynamics.schemes import SCHEMES
 from smojax.config.study import Study, _ELEMENT, get_path, parse_study, set_path
+from smojax.config.worst import WorstSpec, parse_worst
 
-OBJECTIVES = ("rms_error", "state_rms_error")
+OBJECTIVES = ("rms_error", "state_rms_error", "worst")
 TUNE_KEYS = ("objective", "chatter_weight", "chatter_limit", "penalty", "train", "validate", "steps",
-             "optimiser", "learning_rate", "map", "params")
+             "optimiser", "learning_rate", "map", "params", "worst_rounds")
+HELD_OUT = 104729  # added to [worst] seed: the held-out search of a robust tuning draws afresh
 OPTIMISERS = {"adam": "optax.adam, its rate decaying (cosine) to 1/20", "lbfgs": "optax.lbfgs, zoom line search"}
 PARAM_KEYS = ("bounds", "scale", "start")
 
@@ -105,6 +108,8 @@ class TuneSpec:
     optimiser: str
     learning_rate: float
     map: int
+    worst_rounds: int = 3
+    worst: WorstSpec | None = None  # objective = "worst": the [worst] search
 
     @property
     def n_runs(self) -> int:
@@ -192,7 +197,17 @@ def parse_tune(cfg: dict, base: dict) -> TuneSpec:
                     steps=_number("steps", t.get("steps", 40), positive=True, integer=True),
                     optimiser=_choice("optimiser", t.get("optimiser", "adam"), OPTIMISERS),
                     learning_rate=float(_number("learning_rate", t.get("learning_rate", 0.1), positive=True)),
-                    map=_number("map", t.get("map", 0), integer=True))
+                    map=_number("map", t.get("map", 0), integer=True),
+                    worst_rounds=_number("worst_rounds", t.get("worst_rounds", 3), positive=True, integer=True))
+    if objective == "worst":
+        w = parse_worst(cfg, base)  # its refusals (a key both tuned and searched among them) first
+        if not isinstance(w.metric, str):
+            raise ConfigError("tune: objective = \"worst\" minimises one metric's worst case; give [worst] metric "
+                              "as one name (rms_error, max_error, chatter_tv, state_rms_error)")
+        if spec.map or spec.chatter_weight or spec.chatter_limit is not None:
+            raise ConfigError("tune: objective = \"worst\" minimises the [worst] metric alone; leave out map, "
+                              "chatter_weight and chatter_limit")
+        spec = dataclasses.replace(spec, worst=w)
     if spec.map and len(params) < 2:
         raise ConfigError("'tune.map' draws the first two parameters: tune at least two")
     return spec
@@ -208,6 +223,16 @@ def _flat(table: dict, prefix: str = "") -> dict:
         else:
             out[key] = v if isinstance(v, dict) else {}
     return out
+
+
+def set_tuned(params, u, p: dict) -> dict:
+    """Traceable: the params `p` with each tuned parameter at its value for the scaled coordinates u."""
+    for k, par in enumerate(params):
+        x = par.to_x(u[k])
+        if par.index is not None:
+            x = jnp.asarray(get_path(p, par.path)).at[par.index].set(x)
+        p = set_path(p, par.path, x)
+    return p
 
 
 class Objective:
@@ -226,13 +251,7 @@ class Objective:
         return jax.jit(fn) if self.key is None else programs.jit(fn, key=dict(program=f"tune.{role}", cfg=self.key))
 
     def params_of(self, u, i):
-        p = self.study.sample(i, self.base)[1]
-        for k, par in enumerate(self.spec.params):
-            x = par.to_x(u[k])
-            if par.index is not None:
-                x = jnp.asarray(get_path(p, par.path)).at[par.index].set(x)
-            p = set_path(p, par.path, x)
-        return p
+        return set_tuned(self.spec.params, u, self.study.sample(i, self.base)[1])
 
     def _metrics(self, u, idx):
         return jax.vmap(lambda i: self.sim(self.params_of(u, i))[0])(idx)
@@ -296,6 +315,13 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
         results.check_target(out, overwrite=overwrite)
     train = jnp.arange(spec.train)
     val = jnp.arange(spec.train, spec.train + spec.validate)
+    if spec.worst is not None:
+        with float64(), results.CompileClock() as clock:
+            res, rows = robust(exp, study, spec, train, val, stream if progress else None)
+        res["compile_seconds"] = clock.seconds
+        if out is not None:
+            _write(out, cfg, res, pd.DataFrame(rows), finish)
+        return res
     rows, runs = [], []
     with float64(), results.CompileClock() as clock:
         obj = Objective(exp, study, spec, key=cfg)
@@ -338,6 +364,87 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
     if out is not None:
         _write(out, cfg, res, pd.DataFrame(rows), finish, warnings)
     return res
+
+
+def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=None) -> tuple[dict, list]:
+    """objective = "worst": minimise over the tuned parameters the worst case over the [worst]
+    uncertainty, by a growing set of worst cases. Each of `worst_rounds` rounds searches the worst
+    case of the current design (smojax/study/falsify.py, seed + round) and adds it to the set, then
+    takes `steps` Adam steps on the largest metric over the set (a subgradient of the max; the set is
+    padded with copies of its first case, which leave the max unchanged, so it compiles once). The
+    nominally tuned design (Adam on the mean metric over the `train` samples, the same steps in all)
+    is the comparison. Both are validated on a held-out worst-case search with a fresh seed
+    (seed + HELD_OUT) and on the `validate` samples (their typical case)."""
+    import optax
+
+    from smojax.study.falsify import SEARCHES, Problem
+
+    w, base = spec.worst, exp.base_params()
+    metric, total = w.metric, spec.steps * spec.worst_rounds
+    say = (lambda text: print(text, file=stream)) if stream else (lambda text: None)
+    prob = Problem(exp, w)
+    prob.compile(gradient=w.method == "gradient")
+    nominal = Objective(exp, study, dataclasses.replace(spec, objective=metric, worst=None))
+    design = lambda u: jax.tree.map(np.asarray, set_tuned(spec.params, u, base))  # noqa: E731
+
+    def search(u, seed):
+        prob.base, prob.spec = design(u), dataclasses.replace(w, seed=seed)
+        return SEARCHES[w.method](prob).best()
+
+    def worst_over(u, s, keys):
+        return jnp.max(jax.vmap(prob.one, in_axes=(0, 0, None))(s, keys, set_tuned(spec.params, u, base))[0])
+
+    vg = jax.jit(jax.value_and_grad(worst_over))
+    opt = optax.adam(optax.cosine_decay_schedule(spec.learning_rate, total, alpha=0.05))
+    step = jax.jit(lambda u, state, g: (lambda upd, st: (optax.apply_updates(u, upd), st))(*opt.update(g, state, u)))
+    xs = lambda u: {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}  # noqa: E731
+    u0 = jnp.asarray([p.to_u(p.starts[0]) for p in spec.params])
+    t0 = time.perf_counter()
+    # the nominal design: Adam on the mean metric over the training samples
+    u, state = u0, opt.init(u0)
+    for _ in range(total):
+        j, g = nominal.loss_and_grad(u, train)
+        u, state = step(u, state, g)
+    u_nominal = u
+    # the robust design: a growing set of worst cases
+    rows, cases, found = [], [], []
+    u, state = u0, opt.init(u0)
+    for r in range(spec.worst_rounds):
+        best = search(u, w.seed + r)
+        cases.append(best)
+        found.append({"design": xs(u), "worst": best["objective"], "values": {b.key: best[b.key] for b in w.boxes}})
+        say(f"robust round {r + 1}/{spec.worst_rounds}: worst {metric} {best['objective']:.4g} at "
+            + " ".join(f"{k} = {v:.4g}" for k, v in xs(u).items()))
+        pad = cases + [cases[0]] * (spec.worst_rounds - len(cases))
+        s = jnp.asarray([[prob.spec.boxes[i].coordinate(c[b.key]) for i, b in enumerate(w.boxes)] for c in pad])
+        keys = prob.keys([c["noise_seed"] for c in pad])
+        for k in range(spec.steps):
+            j, g = vg(u, s, keys)
+            rows.append({"run": 0, "step": r * spec.steps + k, **xs(u), "train_objective": float(j),
+                         "validation_objective": math.nan, "validation_rms_error": math.nan,
+                         "validation_chatter_tv": math.nan})
+            u, state = step(u, state, g)
+    tune_s = time.perf_counter() - t0
+    designs = {}
+    for name, uu in (("robust", u), ("nominal", u_nominal)):
+        held = search(uu, w.seed + HELD_OUT)
+        mv = {n: np.asarray(v) for n, v in nominal.metrics(uu, val).items()}
+        designs[name] = {"params": xs(uu), "typical": float(np.mean(mv[metric])),
+                         "typical_sem": float(np.std(mv[metric], ddof=1) / math.sqrt(len(val))),
+                         "worst": held["objective"], "worst_values": {b.key: held[b.key] for b in w.boxes},
+                         "validation": {n: float(np.mean(mv[n])) for n in FLOAT_METRICS}}
+        say(f"{name} design: typical {metric} {designs[name]['typical']:.4g}, held-out worst {held['objective']:.4g}")
+    runs = [{"start": {p.key: p.starts[0] for p in spec.params}, "tuned": d["params"],
+             "validation": d["validation"] | {"objective": d["typical"], "objective_sem": d["typical_sem"]}}
+            for d in designs.values()]
+    res = dict(tuned=designs["robust"]["params"], best_run=0, runs=runs, objective="worst", chatter_weight=0.0,
+               chatter_limit=None, penalty=spec.penalty, train=spec.train, validate=spec.validate, steps=spec.steps,
+               learning_rate=spec.learning_rate, optimiser=OPTIMISERS["adam"], tune_seconds=tune_s,
+               simulation_steps=exp.n_steps,
+               params={p.key: dict(bounds=[p.lo, p.hi], scale="log" if p.log else "linear") for p in spec.params},
+               robust={"metric": metric, "rounds": found, "held_out_seed": w.seed + HELD_OUT, "designs": designs,
+                       "budget": w.budget, "starts": w.starts, "method": w.method})
+    return res, rows
 
 
 def _map(obj: Objective, spec: TuneSpec, val) -> dict:

@@ -73,6 +73,8 @@ def paths(search: Search) -> list[dict]:
     """Every start's path: its objective at each step and where it ended."""
     out: dict = {}
     for r in search.rows:
+        if r["step"] < 0:  # a screening draw, not a start
+            continue
         p = out.setdefault((r["round"], r["start"]), {"round": r["round"], "start": r["start"],
                                                        "noise_seed": r["noise_seed"], "objective": []})
         p["objective"].append(r["objective"])
@@ -131,7 +133,7 @@ def worst(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool =
     res = dict(metric=spec.metric, method=spec.method, simulations=search.simulations, worst=_point(best, spec),
                random_search=dict(simulations=rnd.simulations, worst=_point(rbest, spec), seconds=rnd.seconds),
                nominal=nominal, budget=spec.budget, starts=spec.starts, restarts=spec.restarts, seed=spec.seed,
-               learning_rate=spec.learning_rate, gradient_cost=search.gradient_cost, search_seconds=search.seconds,
+               learning_rate=spec.learning_rate, screen=spec.screen, gradient_cost=search.gradient_cost, search_seconds=search.seconds,
                compile_seconds=clock.seconds, uncertainty={b.key: b.describe() for b in spec.boxes},
                simulation_steps=exp.n_steps, paths=paths(search))
     if say:
