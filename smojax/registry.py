@@ -158,8 +158,12 @@ def resolve_source(target: str, base: Path | None, what: str, noun: str) -> tupl
         if not path.is_absolute():
             path = (base or Path.cwd()) / path
         path = Path(os.path.normpath(path.absolute()))
+        if path.is_file() and path.suffix != ".py":
+            raise ConfigError(f"{what}: {str(path)!r} is not a Python file (its name does not end in .py); name "
+                              f"the .py file that defines the {noun}, e.g. plants/motor.py:plant")
         if not path.is_file():
-            rel = f" (resolved relative to the config file's folder {base})" if base and not Path(target).is_absolute() else ""
+            rel = (f" (resolved relative to the config file's folder {base})"
+                   if base and not Path(target).expanduser().is_absolute() else "")
             raise ConfigError(f"{what}: {noun} file {str(path)!r} does not exist{rel}; fix the "
                               "path (a file path is relative to the config file)")
         return str(path), file_hash(path)
@@ -225,12 +229,12 @@ def import_source(target: str, what: str, noun: str, error=ConfigError):
         shown = str(path)
         try:
             return _import_file(str(path), file_hash(path)), shown
-        except Exception as exc:  # noqa: BLE001  (user code)
+        except (Exception, SystemExit) as exc:  # noqa: BLE001  (user code; sys.exit() in it too)
             raise error(f"{what}: importing the {noun} file {shown} raised "
                         f"{type(exc).__name__}: {exc}{user_line(exc, shown)}; fix the file") from None
     try:
         mod = importlib.import_module(target)
-    except Exception as exc:  # noqa: BLE001
+    except (Exception, SystemExit) as exc:  # noqa: BLE001
         raise error(f"{what}: importing module {target!r} raised {type(exc).__name__}: "
                     f"{exc}{user_line(exc, target)}; fix the module or the reference") from None
     return mod, getattr(mod, "__file__", None) or target

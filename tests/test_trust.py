@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -391,3 +392,44 @@ def test_max_memory_lowers_and_raises_the_limit(tmp_path, capsys):
     assert "above the --max-memory limit (1 KiB)" in capsys.readouterr().err
     assert main(["run", EX61, "--max-memory", "lots"]) == 2
     assert "give a size such as 16G" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- messages that say what is wrong
+
+@pytest.mark.parametrize("model, message", [
+    ("/etc/passwd:plant", "'/etc/passwd' is not a Python file (its name does not end in .py)"),
+    ("~/no_such_plant_smojax.py:plant", f"plant file '{Path.home()}/no_such_plant_smojax.py' does not exist; fix"),
+    ("{tmp}/exit7.py:plant", "exit7.py raised SystemExit: 7 (at "),
+])
+def test_a_plant_reference_that_cannot_be_imported_says_why(tmp_path, capsys, model, message):
+    from smojax.cli import main
+
+    (tmp_path / "exit7.py").write_text("import sys\nsys.exit(7)\n")
+    argv = ["run", EX61, "--set", "system.kind=python", "--set", f"system.model={model.format(tmp=tmp_path)}"]
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
+def test_a_section_set_as_a_value_names_the_section():
+    from smojax.config import ConfigError, load
+
+    with pytest.raises(ConfigError, match=r"'tune' is a section \(\[tune\]\), not a key; set one of its keys"):
+        load(EX61, ["tune=5"])
+
+
+def test_infinite_tune_bounds_are_refused(tmp_path, capsys):
+    from smojax.cli import main
+
+    tune = tmp_path / "tune.toml"
+    text = (Path(EX61).parents[1] / "tune/ex61_noise.toml").read_text()
+    tune.write_text(text.replace("bounds = [1e-3, 1.0]", "bounds = [1e-3, inf]", 1))
+    assert main(["tune", str(tune), "--out", str(tmp_path / "out")]) == 2
+    assert "bounds must be [low, high], two finite numbers with low < high, got [0.001, inf]" in capsys.readouterr().err
+
+
+def test_a_damaged_marker_says_what_to_do_without_naming_a_missing_option(tmp_path):
+    (tmp_path / store.MARKER).write_text("{oops")
+    with pytest.raises(store.ResultsExistError) as e:
+        store.read_marker(tmp_path)
+    assert "--out" not in str(e.value) and "move it away or delete it yourself" in str(e.value)

@@ -359,6 +359,10 @@ def _merge(base: dict, over: dict) -> dict:
 def _split(key: str) -> tuple[str, str]:
     if key in SCHEMA[""]:
         return "", key
+    if "." not in key and key in SCHEMA:  # a whole section, as `--set tune=5`
+        example = next((k for k in SCHEMA[key] if k != "*"), "KEY")
+        raise ConfigError(f"'{key}' is a section ([{key}]), not a key; set one of its keys, e.g. --set "
+                          f"{key}.{example}=…")
     if "." not in key:
         raise ConfigError(f"unknown config key '{key}'" + _suggest(key))
     return tuple(key.split(".", 1))  # type: ignore[return-value]

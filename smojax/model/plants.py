@@ -116,7 +116,7 @@ def load_model(ref: str) -> Plant:
     elif callable(obj):
         try:
             plant = obj()
-        except Exception as exc:  # noqa: BLE001  (user code)
+        except (Exception, SystemExit) as exc:  # noqa: BLE001  (user code; sys.exit() in it too)
             raise PlantError(f"system.model = {ref!r}: the factory {where(obj)} raised {type(exc).__name__}: "
                              f"{exc}{user_line(exc, shown)}; fix it so that {attr}() returns a smojax.Plant") from None
         if not isinstance(plant, Plant):

@@ -162,8 +162,8 @@ def parse_tune(cfg: dict, base: dict) -> TuneSpec:
             raise ConfigError(f"tune: '{key}': unknown option(s) {bad}; use {', '.join(PARAM_KEYS)}")
         b = spec.get("bounds")
         if not (isinstance(b, list) and len(b) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                             for v in b) and b[0] < b[1]):
-            raise ConfigError(f"tune: '{key}': bounds must be [low, high] with low < high, got {b!r}")
+                                                             and math.isfinite(v) for v in b) and b[0] < b[1]):
+            raise ConfigError(f"tune: '{key}': bounds must be [low, high], two finite numbers with low < high, got {b!r}")
         scale = spec.get("scale", "log")
         if scale not in ("log", "linear"):
             raise ConfigError(f"tune: '{key}': scale = {scale!r} is not 'log' or 'linear'")
