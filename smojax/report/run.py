@@ -60,7 +60,7 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
         t_eval = config_value(cfg, "metrics.t_eval")
         t_end = config_value(cfg, "metrics.t_end") or config_value(cfg, "solver.t_final") or float(df["t"].max())
         window = (t_eval, t_end) if t_eval is not None else None
-        states = _state_names(cfg)
+        states = _state_names(meta)
         names = plots.run_figures(df, path, band=band, title=name, t0=config_value(cfg, "fault.t0"),
                                   window=window, names=states, units=_state_units(meta), dpi=dpi)
         n = plots.n_states(df)
@@ -90,17 +90,10 @@ def run_report(f: Folder, dpi: int) -> tuple[Doc, str]:
     return doc, f"Run {name}"
 
 
-def _state_names(cfg: dict):
-    """The plant's own state names (smojax/model/plants.py), for the figures' labels; None when the config
-    does not build a plant."""
-    try:
-        from smojax.config import validate
-        from smojax.model.plants import PLANTS
-
-        resolved = validate(cfg)
-        return tuple(PLANTS[resolved["system"]["kind"]].make(resolved["system"]).state_names) or None
-    except Exception:  # noqa: BLE001  (an old or partial config.toml: x1, x2, … as before)
-        return None
+def _state_names(meta: dict):
+    """The plant's own state names as meta.json's plant record gives them (`Plant(states=…)`), for the
+    figures' labels, else None. Read, not rebuilt: a report never imports a folder's plant or plugins."""
+    return tuple((meta.get("plant") or {}).get("states") or ()) or None
 
 
 def _state_units(meta: dict):
