@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -45,9 +46,11 @@ BARE_JAX = [sys.executable, "-c", "import jax; jax.numpy.zeros(1)"]
 
 
 def timed(argv, cwd, env) -> tuple[float, int, str]:
+    """(wall seconds, exit code, what it said: the end of stderr, and a run's `(compile … s, run … s)`)."""
     t0 = time.perf_counter()
     p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True)
-    return time.perf_counter() - t0, p.returncode, p.stderr[-600:]
+    phases = re.search(r"\(compile [\d.]+ s, run [\d.]+ s\)", p.stdout)
+    return time.perf_counter() - t0, p.returncode, (phases[0] if phases else "") + p.stderr[-600:]
 
 
 def run_once(root: Path, name: str, cache: Path, tmp: Path) -> tuple[float, int, str]:
@@ -89,7 +92,8 @@ def main() -> None:
                         if not ok:
                             failures.append(f"{v} {n} {c}: exit {rc}: {err}")
                         times[(v, n, c)].append(s)
-                        print(f"rep {rep + 1} {v:6s} {c} {n}: {s:.2f} s" + ("" if ok else f" (exit {rc})"),
+                        said = err[:err.index(")") + 1] if err.startswith("(compile") else ""
+                        print(f"rep {rep + 1} {v:6s} {c} {n}: {s:.2f} s {said}" + ("" if ok else f" (exit {rc})"),
                               file=sys.stderr, flush=True)
                     shutil.rmtree(cache, ignore_errors=True)
             bare_jax()

@@ -132,14 +132,12 @@ def _leaf_shardings(in_shardings, args) -> list:
 
 
 def _read(path: Path):
-    """(Exported, out_tree) from the folder, or None (absent, or unreadable: then made again)."""
+    """(Exported, out_tree) from the folder, or None: absent, truncated or foreign (then made again)."""
     try:
         with open(path, "rb") as f:
             blob = pickle.load(f)
         return jax.export.deserialize(bytearray(blob["exported"])), blob["out_tree"]
-    except FileNotFoundError:
-        return None
-    except Exception:  # noqa: BLE001  (a truncated or foreign file: export it anew)
+    except Exception:  # noqa: BLE001
         return None
 
 
