@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup clean
+.PHONY: demo test test-fast setup clean
 
 setup: $(STAMP)
 
@@ -19,8 +19,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/smojax sweep experiments/sweeps/ex61_delta3_rho1.toml --out results/demo/ex61_delta3_rho1 --resume
 
+# The whole suite, the tests marked slow included, with the ten slowest named. Compiled programs are kept
+# in .pytest_cache/d/xla (tests/conftest.py): a second run loads what the first compiled.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=10
+
+# The edit-test loop: every test but those marked slow (CLI processes, multi-process runs, every
+# shipped experiment), which `make test` runs too.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -9,8 +9,8 @@ one-process CLI run on 2 CPU devices (2 × 4 samples per chunk), the workers are
 device (also 2 × 4). With another per-device batch XLA vectorises the vmap differently and the
 last bits of a metric may differ (~1e-15 relative; measured here: 1 device × 8 against 2 × 4 gave
 one rms_error of 64 off by an ulp). The reference is made just before, from the same source tree
-as the workers. The workers share a persistent compilation cache (in tmp), so that later runs
-skip most of the compile; results do not depend on it.
+as the workers. The workers share the suite's compilation cache (tests/conftest.py; one in tmp where
+it is off), so that later runs skip most of the compile; results do not depend on it.
 """
 from __future__ import annotations
 
@@ -149,6 +149,7 @@ def test_worker_argv_round_trip():
         assert getattr(again, k) == getattr(args, k), k
 
 
+@pytest.mark.slow
 def test_unreachable_coordinator_fails_fast_and_writes_nothing(study):
     d, cfg_path = study
     out = d / "unreachable"
@@ -163,6 +164,7 @@ def test_unreachable_coordinator_fails_fast_and_writes_nothing(study):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_single_process_table(study, reference):
     d, cfg_path = study
     ref = reference
@@ -185,6 +187,7 @@ def test_two_processes_give_the_single_process_table(study, reference):
     assert not [f for f in out.rglob(".*") if f.is_file() and f.name not in (".smojax.json", ".smojax-files.jsonl")]
 
 
+@pytest.mark.slow
 def test_killed_worker_stops_the_run_and_resume_completes_it(study, reference):
     d, cfg_path = study
     ref = reference
@@ -232,6 +235,7 @@ def test_gpus_are_split_between_local_workers():
     assert distributed.split_devices(0, 2) is None
 
 
+@pytest.mark.slow
 def test_a_refusal_of_process_0_stops_every_worker(study):
     """Only process 0 looks at the results folder; its refusal reaches the others (broadcast)."""
     d, cfg_path = study

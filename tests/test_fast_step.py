@@ -167,6 +167,7 @@ def test_float32_chunk_program_is_32_bit_throughout(batching):
         assert "f64" not in text, f"{scheme}: a float64 value in the float32 program"
 
 
+@pytest.mark.slow
 def test_a_second_run_loads_its_compiled_programs_from_the_cache(tmp_path):
     """Two CLI calls with SMOJAX_XLA_CACHE set (`smojax design`, whose programs are small: every
     compiled program kept): the first writes its programs to the folder, the second loads them (no

@@ -195,6 +195,7 @@ def _multiprocess_possible() -> bool:
 
 
 @pytest.mark.skipif(not _multiprocess_possible(), reason="no local TCP port for the coordinator")
+@pytest.mark.slow
 def test_two_worker_processes_load_the_plugin(folder, reference):
     out = folder / "results" / "two"
     env = dict(os.environ, PYTHONPATH=str(ROOT))

@@ -201,6 +201,7 @@ def test_sweep_overwrite_computes_apart_and_ctrl_c_keeps_the_old_study(study_fil
 # ---------------------------------------------------------------- 5: the resume command
 
 
+@pytest.mark.slow
 def test_printed_resume_command_runs_as_printed(study_file, tmp_path, capsys, monkeypatch):
     """Started as `python -m smojax.cli sweep …` and stopped after one chunk, the command it prints is
     run as printed, in a new process: it exits 0 and finishes the study with the rows of a study run

@@ -94,6 +94,7 @@ def _command(cfg: dict) -> str:
     return "tune" if cfg.get("tune") else "sweep" if cfg.get("sweep") else "run"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SHIPPED, ids=[str(p.relative_to(EXPERIMENTS)) for p in SHIPPED])
 def test_shipped_experiment_runs_at_a_tiny_size(path, tmp_path):
     cfg = tiny(load(path))

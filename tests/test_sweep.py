@@ -184,6 +184,7 @@ def _driver(study_file, out, devices, pause, chunk):
                              str(chunk)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
+@pytest.mark.slow
 def test_same_rows_on_two_devices(study_file, reference, tmp_path):
     proc = _driver(study_file, tmp_path / "d2", devices=2, pause=0, chunk=5)
     log = proc.communicate(timeout=240)[0].decode()
@@ -193,6 +194,7 @@ def test_same_rows_on_two_devices(study_file, reference, tmp_path):
     assert_same_table(pd.read_parquet(tmp_path / "d2" / "samples.parquet"), reference.samples)
 
 
+@pytest.mark.slow
 def test_resume_after_kill(study_file, reference, tmp_path):
     out = tmp_path / "killed"
     proc = _driver(study_file, out, devices=1, pause=30, chunk=4)  # 3 chunks; it sleeps after each
