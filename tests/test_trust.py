@@ -433,3 +433,23 @@ def test_a_damaged_marker_says_what_to_do_without_naming_a_missing_option(tmp_pa
     with pytest.raises(store.ResultsExistError) as e:
         store.read_marker(tmp_path)
     assert "--out" not in str(e.value) and "move it away or delete it yourself" in str(e.value)
+
+
+def test_a_tune_map_over_600_decades_is_drawn(tmp_path):
+    """Bounds [1e-300, 1e300] on a log scale: the map is drawn with log₁₀ of the parameter on a linear
+    axis (a log axis over 600 decades made matplotlib raise OverflowError and lose the tune)."""
+    import numpy as np
+    import pandas as pd
+
+    from smojax.report.plots import save_png
+    from smojax.report.tune import _path_on_map
+
+    axes = [np.geomspace(1e-300, 1e300, 3), np.geomspace(2.0, 40.0, 3)]
+    keys = ["observer.delta3", "observer.rho1"]
+    grid = {"axes": [a.tolist() for a in axes], "objective": [[1.0, np.nan, np.inf]] * 3, keys[0]: 1.0, keys[1]: 10.0}
+    path = pd.DataFrame({"run": [0, 0], "step": [0, 1], keys[0]: [1e-3, 1e250], keys[1]: [5.0, 6.0]})
+    fig = _path_on_map(grid, path, keys, [True, True])
+    assert fig.axes[0].get_xscale() == "linear" and fig.axes[0].get_yscale() == "log"
+    assert fig.axes[0].get_xlabel().startswith("log₁₀ ")
+    save_png(fig, tmp_path / "map.png", dpi=40)
+    assert (tmp_path / "map.png").stat().st_size > 0

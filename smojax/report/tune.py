@@ -36,25 +36,46 @@ def _descent(path: pd.DataFrame, objective: str):
     return fig
 
 
+MAX_DECADES = 60  # a log axis over more decades is drawn as log10 on a linear one: matplotlib's locators overflow
+
+
+def _on_axis(values, log: bool, all_values) -> tuple[np.ndarray, str]:
+    """`values` as the figure's axis shows them, and the axis: "log", "linear", or "log10" (the
+    exponent on a linear axis) where `all_values` span more than MAX_DECADES or are not all > 0."""
+    v, every = np.asarray(values, float), np.asarray(all_values, float)
+    every = every[np.isfinite(every)]
+    if not log:
+        return v, "linear"
+    if every.size and every.min() > 0 and np.log10(every.max()) - np.log10(every.min()) <= MAX_DECADES:
+        return v, "log"
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.log10(v), "log10"
+
+
 def _path_on_map(grid: dict, path: pd.DataFrame, keys: list[str], logs: list[bool]):
     fig, ax = plt.subplots(figsize=(5.6, 4.2))
-    X, Y = (np.asarray(a, float) for a in grid["axes"])
+    X0, Y0 = (np.asarray(a, float) for a in grid["axes"])
+    spans = [np.concatenate([X0, path[keys[0]].to_numpy(float)]), np.concatenate([Y0, path[keys[1]].to_numpy(float)])]
+    (X, xs), (Y, ys) = _on_axis(X0, logs[0], spans[0]), _on_axis(Y0, logs[1], spans[1])
+    px = lambda v: _on_axis(v, logs[0], spans[0])[0]  # noqa: E731
+    py = lambda v: _on_axis(v, logs[1], spans[1])[0]  # noqa: E731
     J = np.asarray(grid["objective"], float).T
     pos = J[np.isfinite(J) & (J > 0)]
     mesh = ax.pcolormesh(X, Y, J, shading="nearest", cmap="viridis",
-                         norm=LogNorm(pos.min(), pos.max()) if pos.size else None)
+                         norm=LogNorm(pos.min(), pos.max()) if pos.size and pos.max() > pos.min() else None)
     fig.colorbar(mesh, ax=ax, label="validation objective")
     for r, p in path.groupby("run"):
-        ax.plot(p[keys[0]], p[keys[1]], "-", color="white", lw=1.0)
-        ax.plot(p[keys[0]].iloc[0], p[keys[1]].iloc[0], "o", color="white", ms=5)
-        ax.plot(p[keys[0]].iloc[-1], p[keys[1]].iloc[-1], "X", color="crimson", ms=8,
+        ax.plot(px(p[keys[0]]), py(p[keys[1]]), "-", color="white", lw=1.0)
+        ax.plot(px(p[keys[0]].iloc[0]), py(p[keys[1]].iloc[0]), "o", color="white", ms=5)
+        ax.plot(px(p[keys[0]].iloc[-1]), py(p[keys[1]].iloc[-1]), "X", color="crimson", ms=8,
                 label="tuned" if r == 0 else None)
     s = grid
-    ax.plot(s[keys[0]], s[keys[1]], "*", color="orange", ms=12, label="best map point")
-    for setter, log in zip((ax.set_xscale, ax.set_yscale), logs):
-        if log:
+    ax.plot(px(s[keys[0]]), py(s[keys[1]]), "*", color="orange", ms=12, label="best map point")
+    for setter, scale in zip((ax.set_xscale, ax.set_yscale), (xs, ys)):
+        if scale == "log":
             setter("log")
-    ax.set(xlabel=key_label(keys[0]), ylabel=key_label(keys[1]), title="descent over the validation map")
+    label = lambda k, scale: f"log₁₀ {key_label(k)}" if scale == "log10" else key_label(k)  # noqa: E731
+    ax.set(xlabel=label(keys[0], xs), ylabel=label(keys[1], ys), title="descent over the validation map")
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     return fig
