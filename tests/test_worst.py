@@ -123,3 +123,14 @@ def test_bad_worst_tables_are_refused_with_nothing_written(tmp_path, capsys, edi
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err and "Traceback" not in err, err
     assert not out.exists()
+
+
+def test_cma_es_finds_the_same_worst_case(linear_folder, tmp_path):
+    """The derivative-free fallback (CMA-ES) on the same linear plant reaches the gradient search's worst case."""
+    from smojax.config import load
+    from smojax.study.worst import worst
+
+    res = worst(load(str(_write(tmp_path, LINEAR)), ["worst.method=cma", "worst.budget=200"]), None, progress=False)
+    found = json.loads((linear_folder / "worst.json").read_text())["worst"]["objective"]
+    assert res["method"] == "cma" and res["simulations"] <= 200
+    assert res["worst"]["objective"] == pytest.approx(found, rel=1e-2)
