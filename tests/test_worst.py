@@ -10,7 +10,9 @@ import pandas as pd
 import pytest
 
 from smojax.cli import main
+from smojax.config import load
 from smojax.report.dispatch import make_report
+from smojax.study.worst import worst
 
 # Example 6.1 with a = b = c = 0 (f = 0: the plant is linear), started at rest with the observer on it,
 # no fault and no input, and the saturation law with δ far above every |σ| (the injection is the
@@ -69,8 +71,9 @@ def _write(tmp_path, text, name="w.toml"):
 def linear_folder(tmp_path_factory):
     d = tmp_path_factory.mktemp("worst")
     out = d / "out"
-    assert main(["worst", str(_write(d, LINEAR)), "--out", str(out), "--no-report"]) == 0
-    make_report(out)  # the worst report alone (the run's own report is the run tests')
+    # the workflow itself (the CLI's design checks are the design tests'), then the worst report alone
+    worst(load(str(_write(d, LINEAR))), out, progress=False)
+    make_report(out)
     return out
 
 
@@ -127,9 +130,6 @@ def test_bad_worst_tables_are_refused_with_nothing_written(tmp_path, capsys, edi
 
 def test_cma_es_finds_the_same_worst_case(linear_folder, tmp_path):
     """The derivative-free fallback (CMA-ES) on the same linear plant reaches the gradient search's worst case."""
-    from smojax.config import load
-    from smojax.study.worst import worst
-
     res = worst(load(str(_write(tmp_path, LINEAR)), ["worst.method=cma", "worst.budget=200"]), None, progress=False)
     found = json.loads((linear_folder / "worst.json").read_text())["worst"]["objective"]
     assert res["method"] == "cma" and res["simulations"] <= 200

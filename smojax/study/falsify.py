@@ -78,12 +78,13 @@ def _rank(j: np.ndarray) -> np.ndarray:
 
 class Problem:
     """The batch objective of the unit coordinates: `forward(s, keys)` → (J, metrics) and
-    `gradient(s, keys)` → ((J, metrics), dJ/ds), each over a batch of points, compiled once."""
+    `gradient(s, keys)` → ((J, metrics), dJ/ds), each over a batch of points, compiled once. `base`,
+    the params of the design searched, is an argument of the compiled programs: a robust tuning
+    changes it without compiling again."""
 
-    def __init__(self, exp: Experiment, spec: WorstSpec, base: dict | None = None):
-        self.spec = spec
-        self.base = exp.base_params() if base is None else base  # the design searched (an argument: a
-        sim = exp.simulator(checkpoint=True)                      # robust tuning changes it, not the program)
+    def __init__(self, exp: Experiment, spec: WorstSpec):
+        self.spec, self.base = spec, exp.base_params()
+        sim = exp.simulator(checkpoint=True)
         dims = [b.dim for b in spec.boxes]
 
         def one(s, key, base):
