@@ -77,6 +77,7 @@ def linear_folder(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # compiles the simulation's gradient (tens of seconds of CPU)
 def test_worst_case_of_a_linear_plant_is_found_within_one_percent(linear_folder):
     res = json.loads((linear_folder / "worst.json").read_text())
     rows = pd.read_parquet(linear_folder / "worst.parquet")
@@ -98,6 +99,7 @@ def test_worst_case_of_a_linear_plant_is_found_within_one_percent(linear_folder)
     assert res["random_search"]["worst"]["objective"] <= w["objective"]
 
 
+@pytest.mark.slow  # compiles the simulation's gradient (tens of seconds of CPU)
 def test_worst_folder_holds_the_contract_and_the_worst_case_as_a_run(linear_folder):
     res = json.loads((linear_folder / "worst.json").read_text())
     assert {"metric", "simulations", "worst", "random_search"} <= set(res)
@@ -128,6 +130,7 @@ def test_bad_worst_tables_are_refused_with_nothing_written(tmp_path, capsys, edi
     assert not out.exists()
 
 
+@pytest.mark.slow  # compiles the simulation's gradient (tens of seconds of CPU)
 def test_cma_es_finds_the_same_worst_case(linear_folder, tmp_path):
     """The derivative-free fallback (CMA-ES) on the same linear plant reaches the gradient search's worst case."""
     res = worst(load(str(_write(tmp_path, LINEAR)), ["worst.method=cma", "worst.budget=200"]), None, progress=False)
