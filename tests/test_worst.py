@@ -137,3 +137,27 @@ def test_cma_es_finds_the_same_worst_case(linear_folder, tmp_path):
     found = json.loads((linear_folder / "worst.json").read_text())["worst"]["objective"]
     assert res["method"] == "cma" and res["simulations"] <= 200
     assert res["worst"]["objective"] == pytest.approx(found, rel=1e-2)
+
+
+@pytest.mark.slow  # compiles the search and two tuning objectives
+def test_robust_tuning_reports_both_designs_at_their_typical_and_held_out_worst_case(tmp_path):
+    from smojax.study.tune import tune
+
+    text = LINEAR.replace("budget = 600", "budget = 64") + """
+[tune]
+objective = "worst"
+worst_rounds = 2
+steps = 2
+train = 2
+validate = 4
+[tune.params."observer.rho1"]
+bounds = [2.0, 40.0]
+start = 10.0
+"""
+    res = tune(load(str(_write(tmp_path, text))), tmp_path / "out", progress=False)
+    rb = res["robust"]
+    assert len(rb["rounds"]) == 2 and rb["held_out_seed"] != 1
+    for d in rb["designs"].values():
+        assert 2.0 < d["params"]["observer.rho1"] < 40.0 and d["worst"] > 0 and d["typical"] > 0
+    assert res["tuned"] == rb["designs"]["robust"]["params"]
+    assert (tmp_path / "out" / "tune.json").is_file()

@@ -438,7 +438,7 @@ def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=Non
              "validation": d["validation"] | {"objective": d["typical"], "objective_sem": d["typical_sem"]}}
             for d in designs.values()]
     res = dict(tuned=designs["robust"]["params"], best_run=0, runs=runs, objective="worst", chatter_weight=0.0,
-               chatter_limit=None, penalty=spec.penalty, train=spec.train, validate=spec.validate, steps=spec.steps,
+               chatter_limit=None, penalty=spec.penalty, train=spec.train, validate=spec.validate, steps=total,
                learning_rate=spec.learning_rate, optimiser=OPTIMISERS["adam"], tune_seconds=tune_s,
                simulation_steps=exp.n_steps,
                params={p.key: dict(bounds=[p.lo, p.hi], scale="log" if p.log else "linear") for p in spec.params},
