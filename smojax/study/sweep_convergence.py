@@ -65,7 +65,8 @@ VERDICT = "converged"
 
 
 def pieces(p) -> list[np.ndarray]:
-    """The rerun samples of plan `p` in batches of at most its chunk size (one compiled program each)."""
+    """The rerun samples of plan `p` in batches of at most its chunk size, all of one size (the last
+    padded by the runner): one compiled program per refinement runs them all."""
     s = subset(p.convergence, p.study)
     b = max(1, min(p.chunk_size, len(s)))
     return [s[i:i + b] for i in range(0, len(s), b)]
