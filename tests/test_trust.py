@@ -142,14 +142,16 @@ def test_a_hostile_marker_through_the_cli_is_one_line_exit_2(world, capsys):
 
 # ---------------------------------------------------------------- one writer per results folder
 
-STUDY = """
-name = "race"
+TINY = """
 [system]
 kind = "example_6_1"
 [solver]
 t_final = 0.05
 [metrics]
 t_eval = 0.02
+"""  # a tenth of a second of Example 6.1
+
+STUDY = 'name = "race"' + TINY + """
 [sweep]
 n_per_point = 2
 [sweep.random]
@@ -247,14 +249,7 @@ def test_a_dead_writers_lock_is_taken_over_with_a_message(tmp_path):
 
 # ---------------------------------------------------------------- checked before anything is written
 
-COMPARE = """
-name = "cmp"
-[system]
-kind = "example_6_1"
-[solver]
-t_final = 0.05
-[metrics]
-t_eval = 0.02
+COMPARE = 'name = "cmp"' + TINY + """
 [sweep]
 n_per_point = 1
 [sweep.compare]
