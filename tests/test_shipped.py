@@ -68,6 +68,9 @@ def tiny(cfg: dict) -> dict:
             for k in ("variant", "law"):
                 if sw.get(k):
                     sw[k] = {name: t for name, t in sw[k].items() if name in kept}
+    wo = c.get("worst")
+    if wo:  # two starts, one round, the smallest budget it takes
+        wo.update(starts=2, restarts=0, budget=16)
     tu = c.get("tune")
     if tu:
         tu.update(train=2, validate=2, steps=1)
