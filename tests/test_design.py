@@ -262,26 +262,26 @@ def test_cli_design_writes_json(tmp_path, capsys):
     assert json.loads((tmp_path / "bad.json").read_text())["failures"] == ["Assumption 4.4, subsystem 1"]
 
 
-class Reached(Exception):
-    """Raised by the stand-in for the simulation: the gate let the run through."""
-
-
 def test_cli_run_refuses_inadmissible_and_force_overrides(tmp_path, capsys, monkeypatch):
+    import types
+
     import smojax.study.run
 
+    reached = []  # the F1 of every run the gate let through
+
     def fake_run(cfg, out, overwrite=False, **kw):
-        raise Reached(cfg["observer"]["F1"])
+        reached.append(cfg["observer"]["F1"])
+        return types.SimpleNamespace(metrics={}, meta={"compile_seconds": 0.0, "run_seconds": 0.0})
 
     monkeypatch.setattr(smojax.study.run, "run", fake_run)  # the gate is under test, not the simulation
     bad = ["--set", "observer.F1=[[-1.0]]", "--out", str(tmp_path / "r")]
-    assert main(["run", str(EX61), *bad]) == 2
+    assert main(["run", str(EX61), *bad]) == 2 and reached == []
     err = capsys.readouterr().err
     assert "inadmissible design" in err and "Assumption 4.4, subsystem 1" in err and "--force" in err
-    with pytest.raises(Reached):
-        main(["run", str(EX61), *bad, "--force"])
+    assert main(["run", str(EX61), *bad, "--force"]) == 0 and reached == [[[-1.0]]]
     assert "running anyway (--force)" in capsys.readouterr().err
-    with pytest.raises(Reached):  # an admissible design goes through without --force
-        main(["run", str(EX61), "--out", str(tmp_path / "r")])
+    assert main(["run", str(EX61), "--out", str(tmp_path / "r")]) == 0  # an admissible design: no --force needed
+    assert len(reached) == 2 and reached[1] != [[-1.0]]
 
 
 def test_admissibility_force_returns_report():
