@@ -84,8 +84,8 @@ class Problem:
 
     def __init__(self, exp: Experiment, spec: WorstSpec):
         self.spec, self.base = spec, exp.base_params()
-        sim = exp.simulator(checkpoint=True)
         dims = [b.dim for b in spec.boxes]
+        sim = exp.simulator(checkpoint=True, varied={d.path for d in dims})  # a varied Ts or dt: the flat scan
 
         def one(s, key, base):
             p = set_values(dims, {b.key: b.value(s[i]) for i, b in enumerate(spec.boxes)}, base)

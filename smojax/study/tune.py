@@ -241,7 +241,7 @@ class Objective:
 
     def __init__(self, exp: Experiment, study: Study, spec: TuneSpec, key=None):
         self.spec, self.study, self.base = spec, study, exp.base_params()
-        self.sim = exp.simulator(checkpoint=True)
+        self.sim = exp.simulator(checkpoint=True, varied={d.path for d in study.dims})  # Ts or dt varied: flat scan
         self.key = key
         self.loss_and_grad = self.jit(jax.value_and_grad(self._loss), "loss_and_grad")
         self.metrics = self.jit(self._metrics, "metrics")
