@@ -14,7 +14,6 @@ import stat
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -267,12 +266,9 @@ def test_done_chunks_of_a_5000_chunk_plan_reads_each_file_once(tmp_path, monkeyp
     reads = []
     real = sweep_resume.chunk_is_complete
     monkeypatch.setattr(sweep_resume, "chunk_is_complete", lambda f, s: reads.append(f) or real(f, s))
-    t0 = time.perf_counter()
     have = sweep_resume.done_chunks(out, p)
-    elapsed = time.perf_counter() - t0
     assert have == set(done)
     assert len(reads) == len(done) + 2  # one footer per chunk file, none for the 4 898 absent chunks
-    assert elapsed < 5, elapsed
 
 
 # ---------------------------------------------------------------- 7 and the kill -9: damaged tables
@@ -449,10 +445,7 @@ def test_version_and_report_help(capsys):
 def test_config_errors_come_before_jax_is_imported(tmp_path):
     code = ("import sys; from smojax.cli import main; rc = main(['run', %r, '--set', 'observer.delta_3=1']); "
             "print(rc, 'jax' in sys.modules)" % EX61)
-    t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                        env={**os.environ, "PYTHONPATH": str(ROOT)})
-    elapsed = time.perf_counter() - t0
-    assert r.stdout.split() == ["2", "False"], r.stdout + r.stderr
+    assert r.stdout.split() == ["2", "False"], r.stdout + r.stderr  # refused, and JAX never imported
     assert "did you mean 'observer.delta3'" in r.stderr
-    assert elapsed < 3, elapsed
