@@ -57,12 +57,13 @@ def cmd_run(args) -> int:
 
     cfg = _load(args)
     out = _out(args, cfg)
-    args.hold(results.writer(out))
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
     _jax_setup()
     from smojax.study.run import run
 
-    warnings = _admissible(cfg, args.force)
+    warnings = _admissible(cfg, args.force)  # a bad plant or design: refused before the lock leaves a trace
+    args.hold(results.writer(out))
+    results.check_target(out, overwrite=args.overwrite)  # again, now as the folder's one writer
     res = run(cfg, out, overwrite=args.overwrite, finish=_report(args), check_convergence=args.check_convergence,
               warnings=warnings)
     print(f"{cfg['name']}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
