@@ -58,7 +58,7 @@ def torque_fault_matrices(p):
 
 
 def load_friction(t, x, u, p):
-    """f(t, x, u) of (2.1): the load's smooth Coulomb friction −T_c tanh(omega_l/w_c)/J_l."""
+    """f(t, x, u, params) of (2.1): the load's smooth Coulomb friction −T_c tanh(omega_l/w_c)/J_l."""
     zero = jnp.zeros_like(x[0])
     return jnp.stack([zero, zero, zero, -p["T_c"] * jnp.tanh(x[3] / p["w_c"]) / p["J_l"]])
 
@@ -74,13 +74,6 @@ plant = Plant(
     units=UNITS,
 )
 
-torque_fault = Plant(
-    name="two_mass_torque_fault",
-    matrices=torque_fault_matrices,
-    C=[[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
-    f=load_friction,
-    params=PARAMS,
-    states=STATES,
-    outputs=("omega_m", "omega_l"),
-    units=UNITS,
-)
+# the same drive with a load-torque fault, measuring both speeds
+torque_fault = plant.replace(name="two_mass_torque_fault", matrices=torque_fault_matrices,
+                             C=[[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]], outputs=("omega_m", "omega_l"))
