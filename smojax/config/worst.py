@@ -41,13 +41,13 @@ import numpy as np
 from smojax.config import ConfigError
 from smojax.config.experiment import PARAM_PATHS
 from smojax.config.study import _ELEMENT, Dim, parse_study
+from smojax.config.tune import flat_params, no_gradient
 from smojax.registry import check_keys
 
 WORST_KEYS = ("metric", "budget", "starts", "seed", "restarts", "learning_rate", "method", "quantile", "keys",
               "screen")
 SEARCHED_METRICS = ("rms_error", "max_error", "chatter_tv", "state_rms_error")
 METHODS = ("auto", "gradient", "cma")
-_TUNE_OPTIONS = ("bounds", "scale", "start")  # a [tune.params] entry's own keys (smojax/study/tune.py)
 
 
 @dataclass(frozen=True)
@@ -149,17 +149,6 @@ def _weights(m) -> tuple:
     return tuple((k, float(w)) for k, w in m.items())
 
 
-def _flat(table: dict, prefix: str = "") -> dict:
-    """[tune.params] as quoted keys or nested tables → {"dotted.key": its entry}."""
-    out = {}
-    for k, v in table.items():
-        if isinstance(v, dict) and v and not set(v) & set(_TUNE_OPTIONS):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def _target(key: str) -> tuple:
     """(params path, element index or None) of a dotted key."""
     m = _ELEMENT.match(key)
@@ -221,7 +210,7 @@ def parse_worst(cfg: dict, base: dict) -> WorstSpec:
                               f"{', '.join(d.key for d in dims)})")
         dims = tuple(d for d in dims if d.key in keys)
     boxes = tuple(box_of(d, float(quantile)) for d in dims)
-    tuned = _flat(((cfg.get("tune") or {}).get("params")) or {})
+    tuned = flat_params(((cfg.get("tune") or {}).get("params")) or {})
     for k in tuned:
         for b in boxes:
             if _overlaps(_target(k), (b.dim.path, b.dim.index)):
@@ -243,7 +232,7 @@ def parse_worst(cfg: dict, base: dict) -> WorstSpec:
     method = t.get("method", "auto")
     if method not in METHODS:
         raise ConfigError(f"'worst.method' = {method!r} is not one of {', '.join(METHODS)}")
-    smooth = _differentiable(cfg)
+    smooth = no_gradient(cfg)
     if method == "gradient" and smooth is not None:
         raise ConfigError(f"'worst.method' = \"gradient\": {smooth}; use method = \"cma\" (derivative-free)")
     if method == "auto":
@@ -253,15 +242,3 @@ def parse_worst(cfg: dict, base: dict) -> WorstSpec:
                      restarts=restarts, learning_rate=_positive("learning_rate", t.get("learning_rate", 0.05)),
                      screen=_share(t.get("screen", 0.25)),
                      method=method, quantile=float(quantile), boxes=boxes)
-
-
-def _differentiable(cfg: dict) -> str | None:
-    """Why the simulation has no usable gradient (None: it has one)."""
-    from smojax.dynamics.injection import INJECTIONS
-    from smojax.dynamics.schemes import SCHEMES
-
-    for what, obj in (("observer.injection", INJECTIONS[cfg["observer"]["injection"]]),
-                      ("solver.scheme", SCHEMES[cfg["solver"]["scheme"]])):
-        if not getattr(obj, "differentiable", True):
-            return f"{what} = '{obj.name}' has no differentiable step"
-    return None

@@ -54,10 +54,9 @@ from smojax.config import ConfigError
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, Experiment
 from smojax.study import memory
-from smojax.dynamics.injection import INJECTIONS
 from smojax.dynamics.metrics import FLOAT_METRICS
-from smojax.dynamics.schemes import SCHEMES
 from smojax.config.study import Study, _ELEMENT, get_path, parse_study, set_path
+from smojax.config.tune import PARAM_KEYS, flat_params, no_gradient
 from smojax.config.worst import WorstSpec, parse_worst
 
 OBJECTIVES = ("rms_error", "state_rms_error", "worst")
@@ -65,7 +64,6 @@ TUNE_KEYS = ("objective", "chatter_weight", "chatter_limit", "penalty", "train",
              "optimiser", "learning_rate", "map", "params", "worst_rounds")
 HELD_OUT = 104729  # added to [worst] seed: the held-out search of a robust tuning draws afresh
 OPTIMISERS = {"adam": "optax.adam, its rate decaying (cosine) to 1/20", "lbfgs": "optax.lbfgs, zoom line search"}
-PARAM_KEYS = ("bounds", "scale", "start")
 
 
 def tunable() -> tuple[str, ...]:
@@ -141,16 +139,16 @@ def parse_tune(cfg: dict, base: dict) -> TuneSpec:
     if objective not in OBJECTIVES:
         raise ConfigError(f"'tune.objective' = {objective!r} is not one of {', '.join(OBJECTIVES)} (smooth metrics; "
                           "add chatter_tv through tune.chatter_weight or tune.chatter_limit)")
-    law, scheme = INJECTIONS[cfg["observer"]["injection"]], SCHEMES[cfg["solver"]["scheme"]]
-    for what, obj in (("observer.injection", law), ("solver.scheme", scheme)):
-        if not getattr(obj, "differentiable", True):
-            raise ConfigError(f"{what} = '{obj.name}' has no differentiable step; `smojax tune` needs one "
-                              f"(e.g. solver.scheme = \"semi_implicit\", observer.injection = \"smooth\")")
+    why = no_gradient(cfg)
+    if why:
+        raise ConfigError(f"{why}; `smojax tune` needs one (e.g. solver.scheme = \"semi_implicit\", "
+                          "observer.injection = \"smooth\")")
     raw = t.get("params") or {}
     if not isinstance(raw, dict) or not raw:
         raise ConfigError("[tune.params] is empty: name at least one parameter, e.g. [tune.params.\"observer.delta3\"]")
     params = []
-    for key, spec in _flat(raw).items():
+    for key, spec in flat_params(raw).items():
+        spec = spec if isinstance(spec, dict) else {}
         m = _ELEMENT.match(key)
         name, index = (m["base"], tuple(int(i) for i in m["idx"].split(","))) if m else (key, None)
         if name not in tunable():
@@ -211,18 +209,6 @@ def parse_tune(cfg: dict, base: dict) -> TuneSpec:
     if spec.map and len(params) < 2:
         raise ConfigError("'tune.map' draws the first two parameters: tune at least two")
     return spec
-
-
-def _flat(table: dict, prefix: str = "") -> dict:
-    """[tune.params] written as quoted keys or as nested TOML tables → {"dotted.key": spec}."""
-    out = {}
-    for k, v in table.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and not set(v) & set(PARAM_KEYS) and v:
-            out.update(_flat(v, key + "."))
-        else:
-            out[key] = v if isinstance(v, dict) else {}
-    return out
 
 
 def set_tuned(params, u, p: dict) -> dict:
