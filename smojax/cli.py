@@ -208,10 +208,13 @@ def cmd_tune(args) -> int:
     args.hold(results.writer(out))
     _jax_setup()
     from smojax.report.tune import toml_block
+    from smojax.study.resume import resume_command
     from smojax.study.tune import tune
 
     warnings = _admissible(cfg, args.force)
-    res = tune(cfg, out, overwrite=args.overwrite, finish=_report(args), warnings=warnings)
+    again = resume_command(out, args.config, args.set, program=program(), force=args.force, command="tune")
+    res = tune(cfg, out, overwrite=args.overwrite, finish=_report(args), warnings=warnings, resume=args.resume,
+               resume_command=again)
     v = res["runs"][res["best_run"]]["validation"]
     print(f"{cfg['name']}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
           f"rms_error {v['rms_error']:.4g}, chatter_tv {v['chatter_tv']:.4g} 1/s  ({res['tune_seconds']:.1f} s)")
@@ -360,6 +363,8 @@ def parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("tune", help="tune observer parameters by gradient descent through the simulation")
     common(t)
+    t.add_argument("--resume", action="store_true",
+                   help="continue an interrupted tuning in --out from its last completed step")
     t.set_defaults(func=cmd_tune)
 
     w = sub.add_parser("worst", help="the worst case inside the [sweep.random] uncertainty, by gradient ascent "

@@ -1,6 +1,8 @@
 """`smojax tune`: gradients through the scan against finite differences, the results folder, and
 bad [tune] tables refused before anything is written."""
 import json
+import os
+import shutil
 import time
 
 import jax
@@ -82,12 +84,103 @@ def test_tune_writes_its_folder_and_descends(tmp_path, capsys):
         {k: v for k, v in before.items() if k != "tune.json"}
 
 
-def test_lbfgs_descends_too(tmp_path):
-    res = tune(_cfg({**TUNE, "optimiser": "lbfgs", "steps": 2}), tmp_path / "t", progress=False)
-    path = pd.read_parquet(tmp_path / "t" / "tune.parquet")
+LBFGS = {**TUNE, "optimiser": "lbfgs", "steps": 2}
+
+
+@pytest.fixture(scope="module")
+def lbfgs_tuned(tmp_path_factory):
+    """(result, folder) of an L-BFGS tuning, shared by the tests that need one."""
+    out = tmp_path_factory.mktemp("lbfgs") / "t"
+    return tune(_cfg(LBFGS), out, progress=False), out
+
+
+def test_lbfgs_descends_too(lbfgs_tuned):
+    res, out = lbfgs_tuned
+    path = pd.read_parquet(out / "tune.parquet")
     for _, p in path.groupby("run"):
         assert p["validation_objective"].iloc[-1] < 0.8 * p["validation_objective"].iloc[0]
     assert res["optimiser"].startswith("optax.lbfgs")
+
+
+def _stop_at(run, step, how=None):
+    """on_step: interrupt the tuning once (run, step) is the next to compute, i.e. after it is saved."""
+    def on_step(r, k):
+        if (r, k) == (run, step):
+            if how is None:
+                raise KeyboardInterrupt
+            os.kill(os.getpid(), how)
+            time.sleep(5)  # the handler raises KeyboardInterrupt here
+    return on_step
+
+
+def _same_tuning(a, b):
+    pd.testing.assert_frame_equal(pd.read_parquet(a / "tune.parquet"), pd.read_parquet(b / "tune.parquet"),
+                                  check_exact=True)
+    ja, jb = (json.loads((f / "tune.json").read_text()) for f in (a, b))
+    assert ja["runs"] == jb["runs"] and ja["tuned"] == jb["tuned"] and ja["best_run"] == jb["best_run"]
+
+
+def test_an_interrupted_lbfgs_tuning_resumes_to_the_same_result(tmp_path, capsys, lbfgs_tuned):
+    """Stopped inside its second run, L-BFGS (its memory and line-search state kept) resumes to the
+    bit-identical path of a tuning never stopped."""
+    cfg = _cfg(LBFGS)
+    with pytest.raises(KeyboardInterrupt):
+        tune(cfg, tmp_path / "b", progress=False, on_step=_stop_at(1, 1), resume_command="RESUME")
+    assert "before run 2 of 2, step 1 of 2; resume with:\n  RESUME" in capsys.readouterr().err
+    assert not (tmp_path / "b" / "tune.json").exists() and (tmp_path / "b" / "tune-progress.npz").is_file()
+    seen = []
+    tune(cfg, tmp_path / "b", progress=False, resume=True, on_step=lambda r, k: seen.append((r, k)))
+    assert seen == [(1, 2), (2, 0)]  # only the steps left
+    _same_tuning(lbfgs_tuned[1], tmp_path / "b")
+
+
+def test_tune_resume_through_the_cli(tmp_path, capsys, monkeypatch):
+    """SIGTERM mid-tuning prints the resume command; that command, run as printed, ends with the
+    uninterrupted tuning's path (Adam, its moments kept); a different config, a damaged progress
+    file and a folder that is not a tune are refused in one line, exit 2."""
+    import shlex
+    import signal
+    from functools import partial
+
+    from smojax import cli
+    from smojax.config import to_toml
+    from smojax.study import tune as tune_module
+
+    cfg = _cfg()
+    f = tmp_path / "t.toml"
+    f.write_text(to_toml(cfg))
+    tune(cfg, tmp_path / "a", progress=False)  # the programs of test_tune_writes_its_folder_and_descends
+    out = tmp_path / "b"
+    with monkeypatch.context() as m:
+        m.setattr(tune_module, "tune", partial(tune, on_step=_stop_at(0, 2, signal.SIGTERM)))
+        assert cli.main(["tune", str(f), "--out", str(out), "--no-report"]) == 143
+    err = capsys.readouterr().err
+    assert err.endswith("terminated\n") and "before run 1 of 2, step 2 of 3; resume with:" in err
+    again = shlex.split(err.split("resume with:\n")[1].splitlines()[0])
+    assert again[again.index("tune"):] == ["tune", str(f), "--out", str(out), "--resume"]
+
+    def refused(argv, message):
+        assert cli.main(argv) == 2
+        e = capsys.readouterr().err  # the design checks' warnings, then one line
+        assert "Traceback" not in e and e.splitlines()[-1].startswith("error: ") and message in e.splitlines()[-1], e
+
+    refused([*again[again.index("tune"):], "--set", "seed=7"], "was started with a different config (differs in: seed)")
+    refused(["tune", str(f), "--out", str(out)], "pass --resume to finish it, --overwrite")
+    refused(["report", str(out)], "is a tuning that has not finished (no tune.json yet)")
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    np.savez(bad / "tune-progress.npz", position=np.array([object()]))  # an object array: a pickle
+    refused(["tune", str(f), "--out", str(bad), "--resume"], "tune-progress.npz is damaged")
+    (bad / "tune-progress.npz").write_bytes(b"PK\x03\x04 not a zip")
+    refused(["tune", str(f), "--out", str(bad), "--resume"], "tune-progress.npz is damaged")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    refused(["tune", str(f), "--out", str(tmp_path / "other"), "--resume"],
+            "is not a tune results folder that --resume can continue (no tune-state.json)")
+    assert cli.main([*again[again.index("tune"):], "--no-report"]) == 0
+    _same_tuning(tmp_path / "a", out)
+    ledger = [json.loads(line)["path"] for line in (out / ".smojax-files.jsonl").read_text().splitlines()]
+    assert {"tune-state.json", "tune-progress.npz", "tune.json", "tune.parquet", "meta.json"} <= set(ledger)
 
 
 @pytest.mark.parametrize("table,message", [

@@ -311,7 +311,7 @@ def check_target(out: Path, overwrite: bool = False, resume: bool = False, kind:
         raise ResultsExistError(f"{out} exists and is not a folder; choose another --out")
     if out.exists() and any(out.iterdir()):
         if not (overwrite or resume):
-            hint = ("--resume to finish it, " if kind == "sweep" and folder_kind(out) == "sweep" else "")
+            hint = ("--resume to finish it, " if kind in ("sweep", "tune") and folder_kind(out) == kind else "")
             raise ResultsExistError(
                 f"results folder {out} already exists and is not empty; pass {hint}--overwrite to replace "
                 "the results smojax wrote there, or --out DIR for a new folder")
@@ -472,6 +472,16 @@ def write_json(path: Path, obj) -> None:
 
 def write_text(path: Path, text: str) -> None:
     _atomic(Path(path), lambda tmp: Path(tmp).write_text(text))
+
+
+def write_npz(path: Path, arrays: dict) -> None:
+    """NumPy arrays in an .npz file, atomically; plain dtypes only, so that it is read back with
+    `np.load(…, allow_pickle=False)` (a results folder is untrusted: never a pickle)."""
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+
+    _atomic(Path(path), write)
 
 
 def write_parquet(path: Path, df) -> None:

@@ -84,6 +84,11 @@ def _path_on_map(grid: dict, path: pd.DataFrame, keys: list[str], logs: list[boo
 def _tables(f: Folder) -> tuple[dict, pd.DataFrame]:
     """tune.json and tune.parquet. A tune report cannot be drawn without them: refused (ValueError),
     and the folder's report is left as it was."""
+    from smojax.study.tune_state import STATE
+
+    if not (f.path / "tune.json").exists() and (f.path / STATE).is_file():
+        raise ValueError(f"{f.path} is a tuning that has not finished (no tune.json yet); finish it with "
+                         f"`smojax tune CONFIG --out {f.path} --resume`, which draws its report")
     try:
         res = json.loads((f.path / "tune.json").read_text())
         path = pd.read_parquet(f.path / "tune.parquet")

@@ -78,16 +78,17 @@ def saved_samples(out: Path, p: Plan) -> pd.DataFrame | None:
 
 
 def resume_command(out: Path, config=None, sets=(), *, program: str = "smojax", chunk_size: int | None = None,
-                   dtype: str | None = None, force: bool = False, extra=()) -> str:
-    """The command that finishes the study in `out`: `PROGRAM sweep CONFIG [--set …] [--chunk-size N]
-    [--dtype D] [--force] --out OUT --resume`, with the config file, --set overrides and flags it was
-    started with where known (a flag left out would make the resumed config differ and be refused).
-    `program`: the executable as the user ran it (`cli.program()`); `extra`: further arguments."""
+                   dtype: str | None = None, force: bool = False, extra=(), command: str = "sweep") -> str:
+    """The command that finishes the study (or, with command = "tune", the tuning) in `out`:
+    `PROGRAM COMMAND CONFIG [--set …] [--chunk-size N] [--dtype D] [--force] --out OUT --resume`, with
+    the config file, --set overrides and flags it was started with where known (a flag left out would
+    make the resumed config differ and be refused). `program`: the executable as the user ran it
+    (`cli.program()`); `extra`: further arguments."""
     q = shlex.quote
     out = q(str(out))
     if config is None:
-        return f"{program} sweep CONFIG --out {out} --resume"
-    parts = [program, "sweep", q(str(config)), *(f"--set {q(s)}" for s in sets or ())]
+        return f"{program} {command} CONFIG --out {out} --resume"
+    parts = [program, command, q(str(config)), *(f"--set {q(s)}" for s in sets or ())]
     if chunk_size is not None:
         parts.append(f"--chunk-size {chunk_size}")
     if dtype is not None:
@@ -119,43 +120,58 @@ def start_folder(out: Path, p: Plan) -> None:
     results.write_config(out, p.cfg)
 
 
-def _read_study(state: Path) -> dict:
-    """study.json of a folder to resume; a damaged one is refused with what to do."""
-    what = (f"{state} is damaged ({{}}); --resume cannot check the study against it. Start again with "
-            "--overwrite, or choose another --out")
+def read_state(state: Path, what: str = "study") -> dict:
+    """The JSON file `state` (study.json, a tune's tune-state.json) of a folder to resume, holding the
+    resolved config it was started with; a damaged one is refused with what to do."""
+    why = (f"{state} is damaged ({{}}); --resume cannot check the {what} against it. Start again with "
+           "--overwrite, or choose another --out")
     try:
         saved = json.loads(state.read_text())
     except (ValueError, OSError) as exc:
-        raise results.ResultsExistError(what.format(f"not JSON: {exc}")) from None
+        raise results.ResultsExistError(why.format(f"not JSON: {exc}")) from None
     if not isinstance(saved, dict) or not isinstance(saved.get("config"), dict):
-        raise results.ResultsExistError(what.format('no "config" table'))
-    if not isinstance(saved["config"].get("sweep", {}), dict):
-        raise results.ResultsExistError(what.format('its "config" has no [sweep] table'))
+        raise results.ResultsExistError(why.format('no "config" table'))
+    if what == "study" and not isinstance(saved["config"].get("sweep", {}), dict):
+        raise results.ResultsExistError(why.format('its "config" has no [sweep] table'))
     return dict(saved, config=without_other_laws(saved["config"]))
+
+
+def check_folder(out: Path, resume: bool, overwrite: bool, state: str = "study.json", kind: str = "sweep",
+                 what: str = "study") -> dict | None:
+    """Check the results folder of a study (or tune) before it starts or resumes: with `resume`, a
+    non-empty `out` must hold its `state` file, which is returned (`read_state`); else `out` must be
+    new or empty, or `overwrite` given (`check_target`). None when there is nothing to resume."""
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite contradict each other; choose one")
+    if resume and out.is_dir() and any(out.iterdir()):
+        if not (out / state).is_file():
+            raise results.ResultsExistError(f"{out} is not a {kind} results folder that --resume can continue "
+                                            f"(no {state}); choose another --out")
+        saved = read_state(out / state, what)
+        results.check_writable(out)
+        return saved
+    if not resume:
+        results.check_target(out, overwrite=overwrite, kind=kind)
+    else:
+        results.check_writable(out)
+    return None
+
+
+def check_same_config(saved: dict, cfg: dict, out: Path, flags: str = "--set/--chunk-size/--dtype") -> None:
+    """Refuse to resume `out` with a config other than the one it was started with (`saved`, read back
+    from the folder; `cfg` as written there, `for_folder`), naming the keys that differ."""
+    if _canon(saved) != _canon(cfg):
+        keys = _diff_keys(results.jsonable(saved), results.jsonable(cfg))
+        raise ConfigError(f"--resume: {out} was started with a different config (differs in: "
+                          f"{', '.join(keys)}); resume with the same config and {flags}, or choose a new --out")
 
 
 def prepare(cfg, out: Path, resume: bool, overwrite: bool, chunk_size, dtype) -> tuple[Plan, dict | None]:
     """Plan the study and check the folder: a new study, a resumable one, or a refusal."""
-    if resume and overwrite:
-        raise ConfigError("--resume and --overwrite contradict each other; choose one")
-    saved = None
-    state = out / "study.json"
-    if resume and out.is_dir() and any(out.iterdir()):
-        if not state.is_file():
-            raise results.ResultsExistError(f"{out} is not a sweep results folder (no study.json); "
-                                            "cannot --resume it; choose another --out")
-        saved = _read_study(state)
-        results.check_writable(out)
-    elif not resume:
-        results.check_target(out, overwrite=overwrite, kind="sweep")
-    else:
-        results.check_writable(out)
+    saved = check_folder(out, resume, overwrite)
     p = plan(cfg, chunk_size, dtype, saved=saved["config"] if saved else None)
-    if saved is not None and _canon(saved["config"]) != _canon(for_folder(p.cfg, out)):  # plant file relative to out
-        keys = _diff_keys(results.jsonable(saved["config"]), results.jsonable(for_folder(p.cfg, out)))
-        raise ConfigError(f"--resume: {out} was started with a different config (differs in: "
-                          f"{', '.join(keys)}); resume with the same config and --set/--chunk-size/"
-                          "--dtype, or choose a new --out")
+    if saved is not None:
+        check_same_config(saved["config"], for_folder(p.cfg, out), out)  # plant file relative to out
     return p, saved
 
 

@@ -53,7 +53,7 @@ from smojax.numerics import float64
 from smojax.config import ConfigError
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, Experiment
-from smojax.study import memory
+from smojax.study import memory, tune_state
 from smojax.dynamics.metrics import FLOAT_METRICS
 from smojax.config.study import Study, _ELEMENT, get_path, parse_study, set_path
 from smojax.config.tune import PARAM_KEYS, flat_params, no_gradient
@@ -282,11 +282,20 @@ def _optimiser(spec: TuneSpec, obj: Objective, train):
     return opt, obj.jit(update, f"update.{spec.optimiser}")
 
 
-def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
-         finish: Callable[[Path], object] | None = None, warnings: list[str] | None = None) -> dict:
+def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=None,
+         finish: Callable[[Path], object] | None = None, warnings: list[str] | None = None, resume: bool = False,
+         resume_command: str | None = None, on_step: Callable[[int, int], None] | None = None) -> dict:
     """Run every start of the [tune] table; write tune.json and tune.parquet to `out`, and what
     `finish(folder)` adds before the folder is final (the CLI: the report). `warnings`: the pre-run
-    warnings (`checks.admissibility`), recorded in meta.json."""
+    warnings (`checks.admissibility`), recorded in meta.json.
+
+    The progress is kept in the folder after every optimiser step (`tune_state`): with `resume`, an
+    interrupted tuning continues from its last completed step, to the same result as one never
+    stopped. Ctrl-C (and SIGTERM, through the CLI) prints `resume_command` and re-raises. With
+    `overwrite`, the new tuning is computed in a staging folder and replaces the old folder's files
+    only when it is complete. `on_step(run, step)` is called after each step is saved, with the run
+    and step to compute next (tests use it to interrupt a tuning)."""
+    stream = sys.stderr if stream is None else stream
     exp = Experiment(cfg)
     exp.design  # bad input fails here, before anything is written
     base = exp.base_params()
@@ -297,59 +306,121 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
                  "shorter solver.t_final")
     sweep = {"random": (cfg.get("sweep") or {}).get("random", {}), "n_per_point": spec.train + spec.validate}
     study = parse_study(dict(cfg, sweep=sweep), base) if sweep["random"] else Study((), (), sweep["n_per_point"], cfg["seed"])
-    if out is not None:
-        results.check_target(out, overwrite=overwrite)
     train = jnp.arange(spec.train)
     val = jnp.arange(spec.train, spec.train + spec.validate)
     if spec.worst is not None:
+        if resume:
+            raise ConfigError("tune --resume: a tuning with objective = \"worst\" keeps no progress (its rounds "
+                              "alternate searches and descents); run it again without --resume")
+        if out is not None:
+            results.check_target(out, overwrite=overwrite)
         with float64(), results.CompileClock() as clock:
             res, rows = robust(exp, study, spec, train, val, stream if progress else None)
         res["compile_seconds"] = clock.seconds
         if out is not None:
-            _write(out, cfg, res, pd.DataFrame(rows), finish)
+            _write(out, cfg, res, pd.DataFrame(rows), finish, warnings)
         return res
-    rows, runs = [], []
+    keys = [p.key for p in spec.params]
+    staging = work = None
+    if out is not None:  # the folder is checked and started before anything is computed
+        resumed = tune_state.check_folder(out, cfg, resume, overwrite)
+        work = staging = results.make_staging(out) if overwrite and out.is_dir() and any(out.iterdir()) else None
+        work = work or out
+        if not resumed:
+            try:
+                tune_state.start(work, cfg)
+            except BaseException:
+                _drop(staging)
+                raise
+    pr = tune_state.Progress()
+
+    def hint() -> str:
+        if staging is not None:
+            return f"the tuning in {out} is untouched (the new one was computed apart and is dropped)"
+        return (f"the tuning is saved in {out} before run {pr.run + 1} of {spec.n_runs}, step {pr.step} of "
+                f"{spec.steps}; resume with:\n  {resume_command or f'smojax tune CONFIG --out {out} --resume'}")
+
     with float64(), results.CompileClock() as clock:
         obj = Objective(exp, study, spec, key=cfg)
         loss = obj.jit(lambda u: obj._loss(u, train), "loss")
         opt, update = _optimiser(spec, obj, train)
-        t0 = time.perf_counter()
-        for r in range(spec.n_runs):
-            u = jnp.asarray([p.to_u(p.starts[r]) for p in spec.params])
-            state = opt.init(u)
-            for k in range(spec.steps + 1):
-                if k < spec.steps:
-                    u_next, state, j = update(u, state)  # j: the training objective at u
+        if work is not None and resumed:
+            pr = tune_state.load(work, keys, spec.n_runs, spec.steps, opt.init(jnp.zeros(len(keys))))
+        rows, runs = pr.rows, pr.runs
+        t0, seconds0, compile0 = time.perf_counter(), pr.seconds, pr.compile_seconds
+
+        def save(run, step, u=None, state=None):
+            pr.run, pr.step, pr.u, pr.opt_state = run, step, u, None if state is None else jax.tree.leaves(state)
+            if work is not None:
+                pr.seconds, pr.compile_seconds = seconds0 + time.perf_counter() - t0, compile0 + clock.seconds
+                tune_state.save(work, pr, keys)
+            if on_step is not None:
+                on_step(run, step)
+
+        try:
+            for r in range(pr.run, spec.n_runs):
+                if r == pr.run and pr.step > 0:  # resumed inside this run
+                    k0, u, state = pr.step, jnp.asarray(pr.u), pr.opt_state
                 else:
-                    j = loss(u)
-                mv = {n: np.asarray(v) for n, v in obj.metrics(u, val).items()}
-                jv = float(obj.value(mv))
-                xs = {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}
-                rows.append({"run": r, "step": k, **xs, "train_objective": float(j), "validation_objective": jv,
-                             "validation_rms_error": float(np.mean(mv["rms_error"])),
-                             "validation_chatter_tv": float(np.mean(mv["chatter_tv"]))})
-                if progress and (k % 10 == 0 or k == spec.steps):
-                    print(f"run {r + 1}/{spec.n_runs} step {k}/{spec.steps}: train {float(j):.4g}, "
-                          f"validation {jv:.4g}  " + " ".join(f"{kk} = {v:.4g}" for kk, v in xs.items()), file=stream)
-                if k < spec.steps:
-                    u = u_next
-            runs.append({"start": {p.key: p.starts[r] for p in spec.params}, "tuned": xs, "validation": {
-                n: float(np.mean(mv[n])) for n in FLOAT_METRICS} | {
-                "objective": jv, "objective_sem": float(np.std(mv[spec.objective], ddof=1) / math.sqrt(spec.validate))}})
-        tune_s = time.perf_counter() - t0
-        grid = _map(obj, spec, val) if spec.map else None
+                    k0, u = 0, jnp.asarray([p.to_u(p.starts[r]) for p in spec.params])
+                    state = opt.init(u)
+                for k in range(k0, spec.steps + 1):
+                    if k < spec.steps:
+                        u_next, state, j = update(u, state)  # j: the training objective at u
+                    else:
+                        j = loss(u)
+                    mv = {n: np.asarray(v) for n, v in obj.metrics(u, val).items()}
+                    jv = float(obj.value(mv))
+                    xs = {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}
+                    rows.append({"run": r, "step": k, **xs, "train_objective": float(j), "validation_objective": jv,
+                                 "validation_rms_error": float(np.mean(mv["rms_error"])),
+                                 "validation_chatter_tv": float(np.mean(mv["chatter_tv"]))})
+                    if progress and (k % 10 == 0 or k == spec.steps):
+                        print(f"run {r + 1}/{spec.n_runs} step {k}/{spec.steps}: train {float(j):.4g}, "
+                              f"validation {jv:.4g}  " + " ".join(f"{kk} = {v:.4g}" for kk, v in xs.items()),
+                              file=stream)
+                    if k < spec.steps:
+                        u = u_next
+                        save(r, k + 1, u, state)
+                runs.append({"start": {p.key: p.starts[r] for p in spec.params}, "tuned": xs, "validation": {
+                    n: float(np.mean(mv[n])) for n in FLOAT_METRICS} | {"objective": jv, "objective_sem": float(
+                        np.std(mv[spec.objective], ddof=1) / math.sqrt(spec.validate))}})
+                save(r + 1, 0)
+            tune_s = seconds0 + time.perf_counter() - t0  # the map's seconds are its own
+            grid = _map(obj, spec, val) if spec.map else None
+        except KeyboardInterrupt:
+            if work is not None:
+                _drop(staging)
+                print(f"\ninterrupted: {hint()}", file=stream)
+            raise
+        except OSError as exc:
+            if work is None:
+                raise
+            _drop(staging)
+            raise results.ResultsWriteError(f"writing {work} failed ({exc.strerror or exc}"
+                                            + (f": {exc.filename}" if getattr(exc, "filename", None) else "")
+                                            + f"); {hint()}\n(free some space or fix the folder's permissions "
+                                            "first)") from exc
+        except BaseException:
+            _drop(staging)
+            raise
     best = min(range(len(runs)), key=lambda i: runs[i]["validation"]["objective"])
     res = dict(tuned=runs[best]["tuned"], best_run=best, runs=runs, objective=spec.objective,
                chatter_weight=spec.chatter_weight, chatter_limit=spec.chatter_limit, penalty=spec.penalty,
                train=spec.train, validate=spec.validate, steps=spec.steps, learning_rate=spec.learning_rate,
-               optimiser=OPTIMISERS[spec.optimiser], tune_seconds=tune_s, compile_seconds=clock.seconds,
+               optimiser=OPTIMISERS[spec.optimiser], tune_seconds=tune_s, compile_seconds=compile0 + clock.seconds,
                simulation_steps=exp.n_steps,
                params={p.key: dict(bounds=[p.lo, p.hi], scale="log" if p.log else "linear") for p in spec.params})
     if grid is not None:  # the summary, and the map itself for the report's figure
         res["map"] = grid["summary"] | {"axes": [a.tolist() for a in grid["axes"]], "objective": grid["J"].tolist()}
     if out is not None:
-        _write(out, cfg, res, pd.DataFrame(rows), finish, warnings)
+        _write(out, cfg, res, pd.DataFrame(rows), finish, warnings, work=work, staging=staging)
     return res
+
+
+def _drop(staging: Path | None) -> None:
+    if staging is not None:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=None) -> tuple[dict, list]:
@@ -457,21 +528,30 @@ def _map(obj: Objective, spec: TuneSpec, val) -> dict:
         "validation_rms_error": float(rms[a, b]), "seconds": map_s, "simulations": int(n * n * len(val))})
 
 
-def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish, warnings=None) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = results.make_staging(out)
-    try:
+def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish, warnings=None, work: Path | None = None,
+           staging: Path | None = None) -> None:
+    """The tune's files: into `work` (its staging folder, or `out` itself when the tuning was written
+    there as it went), then `finish(folder)` and the staging folder moved into place. Without
+    `work` (objective = "worst"), a new staging folder holds them."""
+    if work is None:
+        staging = work = results.make_staging(out)
         results.claim(staging, "tune")
         results.write_config(staging, cfg)
+    try:
         # run_seconds: the descent and the map without their compilation (which JAX does on first calls)
         busy = res["tune_seconds"] + (res["map"]["seconds"] if "map" in res else 0.0)
-        results.write_json(staging / "meta.json", results.meta(
+        results.write_json(work / "meta.json", results.meta(
             cfg, dtype="float64", kind="tune", scheme=cfg["solver"]["scheme"], steps=res["simulation_steps"],
             compile_seconds=res["compile_seconds"], run_seconds=max(busy - res["compile_seconds"], 0.0),
             warnings=list(warnings or [])))
-        results.write_json(staging / "tune.json", res)
-        results.write_parquet(staging / "tune.parquet", path)
-        results.publish(staging, out, "tune", finish)
+        results.write_json(work / "tune.json", res)
+        results.write_parquet(work / "tune.parquet", path)
+        if staging is not None:
+            results.publish(staging, out, "tune", finish)
+        else:
+            if finish is not None:
+                finish(out)
+            results.claim(out, "tune", [p.name for p in out.iterdir() if p.is_file()])
     except BaseException:  # the old folder stays as it was, and no half-written staging folder is left
-        shutil.rmtree(staging, ignore_errors=True)
+        _drop(staging)
         raise
