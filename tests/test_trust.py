@@ -406,6 +406,27 @@ def test_a_plant_reference_that_cannot_be_imported_says_why(tmp_path, capsys, mo
     assert err.count("\n") == 1 and message in err, err
 
 
+@pytest.mark.parametrize("f, message", [
+    ("x * jnp.nan", "f is not finite at 4096 of 4096 points sampled for the Lipschitz estimate"),  # NaN everywhere
+    ("jnp.full_like(x, jnp.nan)", "f is not finite at 4096 of 4096 points"),  # its Jacobian is 0
+    ("jnp.cbrt(x - x[0])", "its Jacobian is not finite at 4096 of 4096 points"),  # finite, but ∂/∂x at x₁ − x₁ = 0
+])
+def test_a_plant_whose_f_is_not_finite_is_refused_naming_f_and_the_point(tmp_path, capsys, f, message):
+    from smojax.cli import main
+
+    (tmp_path / "bad.py").write_text(f"import jax.numpy as jnp\nfrom smojax import Plant\n\n\ndef f(t, x, u, p):\n"
+                                     f"    return {f}\n\n\nplant = Plant(name='bad', A=[[0.0, 1.0, -0.9], [4.9, -2.0, "
+                                     "1.0], [-0.1, 0.0, -1.0]], B=[[1.0], [1.0], [1.0]], C=[[0.0, 1.0, 0.0], [0.0, 0.0, "
+                                     "1.0]], D=[[0.0], [1.0], [1.0]], E=[5.0, 1.0, -14.0], f=f)\n")
+    out = tmp_path / "d.json"
+    argv = ["design", EX61, "--set", "system.kind=python", "--set", f"system.model={tmp_path}/bad.py:plant"]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: plant 'bad' (") and message in err, err
+    assert f"f (" in err and "bad.py, line 5)" in err and ", e.g. at t = " in err and "[design] box" in err
+    assert not out.exists()
+
+
 def test_a_section_set_as_a_value_names_the_section():
     from smojax.config import ConfigError, load
 

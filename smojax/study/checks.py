@@ -226,13 +226,15 @@ def disturbance_matching(dec: Decoupled, amplitude) -> Matching:
 
 @functools.lru_cache(maxsize=None)
 def _jacobian_fn(f):
-    """jit(vmap(jacfwd(f̄))) for one nonlinearity, compiled once per shape and reused."""
+    """jit(vmap(jacfwd(f̄))) for one nonlinearity, compiled once per shape and reused: (∂f̄/∂z, f̄)
+    at each point (the value rides along as jacfwd's aux, in the same program)."""
     import jax
 
     def fbar(z, u, t, T, Tinv, params):
-        return T @ f(t, Tinv @ z, u, params)
+        y = T @ f(t, Tinv @ z, u, params)
+        return y, y
 
-    return jax.jit(jax.vmap(jax.jacfwd(fbar), in_axes=(0, 0, 0, None, None, None)))
+    return jax.jit(jax.vmap(jax.jacfwd(fbar, has_aux=True), in_axes=(0, 0, 0, None, None, None)))
 
 
 def _fbar_jacobians(f, T, Tinv, params, Z, U, t):
@@ -255,12 +257,36 @@ def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, 
     U = rng.uniform(-box, box, (samples, nu))
     t = rng.uniform(0.0, t_final, samples)
     params = {k: jnp.asarray(v) for k, v in m["params"].items()}
-    J = np.asarray(_fbar_jacobians(system.nonlinearity, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
-                                   params, Z, U, t))  # (samples, n, n)
+    J, F = (np.asarray(a) for a in _fbar_jacobians(system.nonlinearity, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
+                                                   params, Z, U, t))  # (samples, n, n), (samples, n)
+    Tinv = np.asarray(dec.Tinv)
+    _refuse_non_finite(system, J, F @ Tinv.T, Z @ Tinv.T, U, t, box)  # f and x in the plant's coordinates
     n1 = dec.n1
     g3 = float(np.max(np.linalg.norm(J[:, :n1, :], ord=2, axis=(1, 2))))
     g4 = float(np.max(np.linalg.norm(J[:, n1:, :], ord=2, axis=(1, 2))))
     return g3, g4
+
+
+def _refuse_non_finite(system, J, F, X, U, t, box: float) -> None:
+    """A plant whose f is not finite at any sampled point, or whose Jacobian is not finite at some,
+    has no Lipschitz constant to estimate (Assumption 4.2): a PlantError naming f, what is not
+    finite and the first such point (x = T⁻¹z, u, t), instead of NumPy's failure in the norm."""
+    from smojax.model.system import PlantError, where
+
+    bad_f = ~np.isfinite(F).all(axis=1)
+    bad_j = ~np.isfinite(J).all(axis=(1, 2))
+    if not (bad_f.all() or bad_j.any()):
+        return
+    what, bad = (("f is not finite", bad_f) if bad_f.any() else ("its Jacobian is not finite", bad_j))
+    i = int(np.flatnonzero(bad)[0])
+    fmt = lambda v: "[" + ", ".join(f"{x:.4g}" for x in np.atleast_1d(v)) + "]"  # noqa: E731
+    src = f" ({system.source})" if system.source else ""
+    raise PlantError(
+        f"plant {system.name!r}{src}: f(t, x, u, params) [{where(system.f)}]: {what} at {int(bad.sum())} of "
+        f"{len(bad)} points sampled for the Lipschitz estimate (Assumption 4.2), e.g. at t = {t[i]:.4g}, "
+        f"x = {fmt(X[i])}, u = {fmt(U[i])}, where f = {fmt(F[i])}. Make f finite and differentiable "
+        f"there (guard a division, a square root or a log with jnp.where; check the parameters), or sample "
+        f"a smaller box than z ∈ [−{box:g}, {box:g}]ⁿ with [design] box = …") from None
 
 
 @dataclass(frozen=True)
