@@ -58,13 +58,14 @@ def cmd_run(args) -> int:
     cfg = _load(args)
     out = _out(args, cfg)
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
+    finish = _report(args, workers="run")  # its figure workers start now, while this process computes
     _jax_setup()
     from smojax.study.run import run
 
     warnings = _admissible(cfg, args.force)  # a bad plant or design: refused before the lock leaves a trace
     args.hold(results.writer(out))
     results.check_target(out, overwrite=args.overwrite)  # again, now as the folder's one writer
-    res = run(cfg, out, overwrite=args.overwrite, finish=_report(args), check_convergence=args.check_convergence,
+    res = run(cfg, out, overwrite=args.overwrite, finish=finish, check_convergence=args.check_convergence,
               warnings=warnings)
     print(f"{cfg['name']}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
           f"run {res.meta['run_seconds']:.2f} s)")
@@ -130,8 +131,8 @@ def cmd_sweep(args) -> int:
                 make_report(out)
         else:
             run_sweep(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
-                      dtype=args.dtype, resume_command=again, finish=_report(args) if lead else None,
-                      warnings=warnings)
+                      dtype=args.dtype, resume_command=again, warnings=warnings,
+                      finish=_report(args, workers="sweep") if lead else None)
         if lead:
             print(_where(args, out))
     except BaseException as exc:
@@ -251,10 +252,14 @@ def cmd_report(args) -> int:
 
     from smojax.engine import store as results
 
-    read_folder(args.dir)  # not a results folder: refused before anything is imported or drawn
+    kind = read_folder(args.dir).kind  # not a results folder: refused before anything is imported or drawn
     args.hold(results.writer(Path(args.dir)))
     if args.chatter_limit is not None and not args.chatter_limit > 0:
         raise ConfigError(f"--chatter-limit {args.chatter_limit}: must be a number > 0 (chatter_tv per second)")
+    if kind in ("run", "sweep"):  # the kinds whose figures the workers draw (`report.pool`)
+        from smojax.report import plots, pool
+
+        pool.start(pool.RUN if kind == "run" else pool.SWEEP, plots.warm_up)
     _jax_setup()
     from smojax.report.dispatch import make_report
 
@@ -267,13 +272,19 @@ def _where(args, out: Path) -> str:
     return f"results in {out}" + ("" if args.no_report else f", report {out / 'report.html'}")
 
 
-def _report(args):
+def _report(args, workers: str | None = None):
     """What a command draws into its results folder before it is final: the report, unless --no-report
-    (then matplotlib is not imported)."""
+    (then matplotlib is not imported). workers: "run" starts the figure workers (`report.pool`) now,
+    "sweep" when the report begins (the study itself needs every core)."""
     if args.no_report:
         return None
+    from smojax.report import plots, pool
     from smojax.report.dispatch import make_report
 
+    if workers == "run":
+        pool.start(pool.RUN, plots.warm_up)
+    if workers == "sweep":
+        return lambda folder: (pool.start(pool.SWEEP, plots.warm_up), make_report(folder))[1]
     return make_report
 
 

@@ -32,15 +32,16 @@ def _ax(ax, figsize=FIGSIZE):
 
 
 def save_png(fig, path, dpi: int = DPI, colors: int = 256, close: bool = True) -> Path:
-    """Save `fig` as a compact PNG: rendered at `dpi`, reduced to a `colors`-entry palette, optimised.
+    """Save `fig` as a compact PNG (`path` a path or a binary file object): rendered at `dpi`, reduced to a `colors`-entry palette, optimised.
 
     Line plots and heatmaps lose nothing visible in the palette and come out 2–4× smaller, which keeps
     report folders small enough for git. Closes the figure unless `close` is False (to draw it again).
     """
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if not hasattr(path, "write"):  # a path, not a file object
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     fig.savefig(buf, format="rgba", dpi=dpi, facecolor="white")  # the pixels, not a PNG to decode again
     size = fig.canvas.renderer.width, fig.canvas.renderer.height  # those of the renderer just used
@@ -161,6 +162,67 @@ RUN_FIGURES = {
 }
 
 
+def run_figure_names(df) -> list[str]:
+    """The PNG files of a run's figures (`run_figure`), in reading order."""
+    n = n_states(df)
+    return ([f"state_x{i}.png" for i in range(1, n + 1)] + [f"state_error_x{i}.png" for i in range(1, n + 1)]
+            + ["fault.png", "fault_error.png"] + (["sigma1.png"] if "sigma1" in df else []))
+
+
+def run_figure(fig, name: str, df, outdir: Path, band: float, title: str = "", *, t0=None, window=None,
+               names=None, units=None, dpi: int = DPI) -> str:
+    """Draw the run figure `name` (of `run_figure_names`) on `fig`, cleared first (None: this
+    process's own figure, kept from one call to the next), and write it as PNG into `outdir`."""
+    if fig is None:
+        fig = _kept_figure()
+    fig.clear()
+    ax = fig.add_subplot()
+    if name.startswith("state_x"):
+        plot_state(df, int(name[len("state_x"):-4]), ax=ax, names=names, units=units)
+    elif name.startswith("state_error_x"):
+        plot_state_error(df, int(name[len("state_error_x"):-4]), ax=ax, names=names, units=units)
+    elif name == "fault.png":
+        plot_fault(df, ax=ax, t0=t0)
+    elif name == "fault_error.png":
+        plot_fault_error(df, ax=ax, window=window)
+    elif name == "sigma1.png":
+        plot_sigma(df, band, ax=ax)
+    else:
+        raise ValueError(f"no run figure {name!r} (known: {', '.join(run_figure_names(df))})")
+    if title:
+        fig.suptitle(title, fontsize=8, x=0.01, ha="left", color="0.4")
+    save_png(fig, Path(outdir) / name, dpi=dpi, close=False)
+    return name
+
+
+_KEPT = []  # a worker's one figure (`run_figure`), cleared for each PNG
+
+
+def _kept_figure():
+    if not _KEPT:
+        _KEPT.append(plt.figure(figsize=FIGSIZE, layout="constrained"))
+    return _KEPT[0]
+
+
+def warm_up() -> None:
+    """Draw one throw-away run figure (mathtext, legend, ticks, the palette PNG), so that a fresh
+    process has its fonts, mathtext parser and text caches loaded before its first real figure: in
+    a report's worker (`pool`), while the command is still computing."""
+    t = np.linspace(0.0, 1.0, 50)
+    fig = plt.figure(figsize=FIGSIZE, layout="constrained")
+    try:
+        ax = fig.add_subplot()
+        ax.plot(t, np.sin(t), **TRUE, label="$x_{1}$")
+        ax.plot(t, np.cos(t), **ESTIMATE, label="$\\hat x_{1}$")
+        ax.axvspan(0.2, 0.4, color="tab:orange", alpha=0.08, lw=0, label="metric window W")
+        ax.set(xlabel="time t [s]", ylabel="$\\hat f_a - f_a$", title="$\\sigma_1 = F_1(\\hat v_1 - v_1)$")
+        ax.legend(loc="best")
+        fig.suptitle("warm-up", fontsize=8, x=0.01, ha="left", color="0.4")
+        save_png(fig, io.BytesIO(), close=False)
+    finally:
+        plt.close(fig)
+
+
 def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | None = None,
                 window: tuple[float, float] | None = None, names=None, units=None, dpi: int = DPI) -> list[str]:
     """Write every run figure as PNG into `outdir`; returns the file names, in reading order.
@@ -168,28 +230,21 @@ def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | N
     df: the trace; band: the σ₁ reach band (metrics.band_rel·δ₃); title: a suptitle (the run's name);
     t0: the fault onset; window: the metric window (t_eval, t_end); names: state names.
 
-    One figure is cleared and drawn again for each PNG: its renderer, and with it matplotlib's cache
-    of text extents (tick labels, titles), is kept from one to the next; measuring text is most of
-    the layout's time. Measured on the shared 2 cores: 10–15 % less time, byte-identical PNGs.
+    The figures are drawn by the report's worker processes where they run (`pool`), else here. Each
+    process clears and draws again one figure for each PNG: its renderer, and with it matplotlib's
+    cache of text extents (tick labels, titles), is kept from one to the next; measuring text is most
+    of the layout's time.
     """
-    outdir = Path(outdir)
-    n = n_states(df)
-    draw = {**{f"state_x{i}.png": lambda ax, i=i: plot_state(df, i, ax=ax, names=names, units=units)
-               for i in range(1, n + 1)},
-            **{f"state_error_x{i}.png": lambda ax, i=i: plot_state_error(df, i, ax=ax, names=names, units=units)
-               for i in range(1, n + 1)},
-            "fault.png": lambda ax: plot_fault(df, ax=ax, t0=t0),
-            "fault_error.png": lambda ax: plot_fault_error(df, ax=ax, window=window)}
-    if "sigma1" in df:
-        draw["sigma1.png"] = lambda ax: plot_sigma(df, band, ax=ax)
-    fig = plt.figure(figsize=FIGSIZE, layout="constrained")
+    from smojax.report import pool
+
+    files = run_figure_names(df)
+    kw = dict(t0=t0, window=window, names=names, units=units, dpi=dpi)
+    fig = None if pool.running() else plt.figure(figsize=FIGSIZE, layout="constrained")
     try:
-        for name, plot in draw.items():
-            fig.clear()
-            plot(fig.add_subplot())
-            if title:
-                fig.suptitle(title, fontsize=8, x=0.01, ha="left", color="0.4")
-            save_png(fig, outdir / name, dpi=dpi, close=False)
+        jobs = [pool.submit(run_figure, fig, name, df, Path(outdir), band, title, **kw) for name in files]
+        for job in jobs:
+            job.result()
     finally:
-        plt.close(fig)
-    return list(draw)
+        if fig is not None:
+            plt.close(fig)
+    return files

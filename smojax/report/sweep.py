@@ -34,7 +34,8 @@ from smojax.study.convergence import TOLERANCE, implementation
 from smojax.study.analysis import (best_settings, binned_summary, default_chatter_limit, fmt, grid_points,
                        scenario_keys, summarize)
 from smojax.dynamics.injection import INJECTIONS
-from smojax.dynamics.metrics import BY_NAME, NAMES
+from smojax.dynamics.metrics import NAMES
+from smojax.report import pool
 from smojax.report.plots import save_png
 from smojax.report.doc import Doc
 from smojax.report.folder import (Folder, config_or_default, config_value, describe_study, describe_system, devices,
@@ -707,6 +708,7 @@ def _sweep_figures(doc, summary, samples, noise_levels, grid_keys, scales, meta,
     hatched = (f" Cells hatched /// over their whole area: integrator-limited grid points, measured by the "
                f"convergence check (a checked metric changes by {100 * tol:g} % or more at dt/2)." if verdict else "")
     grid = meta.get("grid") if isinstance(meta.get("grid"), dict) else None
+    figures = []  # (file, its job: drawn by the report's workers where they run, caption of its notes)
     if not grid_keys:
         doc.p("The study has no grid dimension: no maps are drawn.")
     else:
@@ -723,37 +725,36 @@ def _sweep_figures(doc, summary, samples, noise_levels, grid_keys, scales, meta,
                 agg += f" One panel per noise level ({how_}; the panel shows the level's median)."
         for value, fname, what in (("rms_error_p50", "heatmap_rms_error.png", "median rms_error"),
                                    ("chatter_tv_p50", "heatmap_chatter_tv.png", "median chatter_tv")):
-            fig, notes = sweep_plots.heatmap_figure(maps, x, y, value, facet=facet, scales=scales,
-                                                    conditions=cond, grid=grid, **hatch)
-            fig.suptitle(f"{what} over {key_label(x)}" + (f" × {key_label(y)}" if y else ""), fontsize=9)
-            save_png(fig, path / fname, dpi=dpi)
-            doc.fig(fname, f"{what.capitalize()} over the two leading grid dimensions `{x}`"
-                    + (f" × `{y}`" if y else "") + (f", one panel per `{facet}`" if facet else "")
-                    + ". Grey: no finite value (all samples diverged or not simulated)." + agg + hatched + " "
-                    + " ".join(notes))
+            job = pool.submit(sweep_plots.heatmap_png, path / fname, dpi,
+                              f"{what} over {key_label(x)}" + (f" × {key_label(y)}" if y else ""), maps, x, y, value,
+                              facet=facet, scales=scales, conditions=cond, grid=grid, **hatch)
+            figures.append((fname, job, lambda notes, what=what: (
+                f"{what.capitalize()} over the two leading grid dimensions `{x}`"
+                + (f" × `{y}`" if y else "") + (f", one panel per `{facet}`" if facet else "")
+                + ". Grey: no finite value (all samples diverged or not simulated)." + agg + hatched + " "
+                + " ".join(notes))))
         from matplotlib.colors import Normalize
 
-        fig, notes = sweep_plots.heatmap_figure(maps, x, y, "diverged_fraction", facet=facet, scales=scales,
-                                                conditions=cond, norm=Normalize(0, 1), cmap="Reds", grid=grid,
-                                                **hatch)
-        fig.suptitle("fraction of samples diverged", fontsize=9)
-        save_png(fig, path / "diverged_fraction.png", dpi=dpi)
-        doc.fig("diverged_fraction.png", "Fraction of the samples of each grid point that diverged (a "
-                "non-finite value or a state beyond the bound); its Wilson interval is p_diverged_lo, _hi in "
-                "summary.csv." + agg + hatched + " " + " ".join(notes))
+        job = pool.submit(sweep_plots.heatmap_png, path / "diverged_fraction.png", dpi, "fraction of samples diverged",
+                          maps, x, y, "diverged_fraction", facet=facet, scales=scales, conditions=cond,
+                          norm=Normalize(0, 1), cmap="Reds", grid=grid, **hatch)
+        figures.append(("diverged_fraction.png", job, lambda notes: (
+            "Fraction of the samples of each grid point that diverged (a non-finite value or a state beyond the "
+            "bound); its Wilson interval is p_diverged_lo, _hi in summary.csv." + agg + hatched + " "
+            + " ".join(notes))))
         for m, limit in spec.limits:
             col = f"p_exceed_{m}"
             if col not in maps:
                 continue
-            fig, notes = sweep_plots.heatmap_figure(maps, x, y, col, facet=facet, scales=scales, conditions=cond,
-                                                    norm=Normalize(0, 1), cmap="Reds", grid=grid, **hatch)
-            fig.suptitle(f"P({m} > {limit:g})", fontsize=9)
             fname = f"{col}.png"
-            save_png(fig, path / fname, dpi=dpi)
-            doc.fig(fname, f"Failure probability P({m} > {limit:g}) at each grid point: the share of its samples "
-                    f"whose {m} exceeds the limit `sweep.limits.{m}` (a diverged sample exceeds). Its "
-                    f"{100 * spec.confidence:g} % Wilson interval is {col}_lo, _hi in summary.csv."
-                    + agg + hatched + " " + " ".join(notes))
+            job = pool.submit(sweep_plots.heatmap_png, path / fname, dpi, f"P({m} > {limit:g})", maps, x, y, col,
+                              facet=facet, scales=scales, conditions=cond, norm=Normalize(0, 1), cmap="Reds",
+                              grid=grid, **hatch)
+            figures.append((fname, job, lambda notes, m=m, limit=limit, col=col: (
+                f"Failure probability P({m} > {limit:g}) at each grid point: the share of its samples "
+                f"whose {m} exceeds the limit `sweep.limits.{m}` (a diverged sample exceeds). Its "
+                f"{100 * spec.confidence:g} % Wilson interval is {col}_lo, _hi in summary.csv."
+                + agg + hatched + " " + " ".join(notes))))
 
         xd = "observer.delta3" if "observer.delta3" in grid_keys else x
         group = "noise.amplitude" if "noise.amplitude" in grid_keys and xd != "noise.amplitude" else None
@@ -762,28 +763,32 @@ def _sweep_figures(doc, summary, samples, noise_levels, grid_keys, scales, meta,
             levels, groups_, how = noise_levels
             group = groups_[0] if groups_ and groups_[0] != xd else None
         part, fixed = _fix_other_dims(levels, grid_keys, (xd, group), cfg)
-        fig = sweep_plots.error_vs(part, xd, "rms_error", group=group, scales=scales, approx=bool(how))
-        save_png(fig, path / "error_vs_delta3.png", dpi=dpi)
-        doc.fig("error_vs_delta3.png", f"Median rms_error against `{xd}`"
-                + (f" for each noise level `{group}`" if group else "") + (f" ({how})" if how else "")
-                + ", shaded p5–p95 over the samples" + (f"; {fixed}" if fixed else "") + ".")
+        job = pool.submit(sweep_plots.figure_png, path / "error_vs_delta3.png", dpi, sweep_plots.error_vs, part, xd,
+                          "rms_error", group=group, scales=scales, approx=bool(how))
+        figures.append(("error_vs_delta3.png", job, lambda _, xd=xd, group=group, how=how, fixed=fixed: (
+            f"Median rms_error against `{xd}`" + (f" for each noise level `{group}`" if group else "")
+            + (f" ({how})" if how else "") + ", shaded p5–p95 over the samples" + (f"; {fixed}" if fixed else "")
+            + ".")))
 
     levels, groups, how = noise_levels
     group = groups[0] if groups else None
     design = [k for k in grid_keys if k not in groups]
-    fig = sweep_plots.tradeoff(levels, group=group, colour_by=(design[0] if design and group is None else None),
-                               chatter_limit=chatter_limit, approx=bool(how))
-    save_png(fig, path / "tradeoff.png", dpi=dpi)
-    doc.fig("tradeoff.png", "Precision against chattering: each grid point is one marker (median chatter_tv, "
-            "median rms_error)" + (" per noise level" if how else "") + "; the line is the Pareto front (no grid "
-            "point is better in both)" + (f", one per `{group}`" if group else "") + (f" ({how})" if how else "")
-            + f"; dashed: the chatter limit {chatter_limit:.3g} /s of the best-setting table"
-            + (f"; other scenario dimensions {groups[1:]} are pooled" if len(groups) > 1 else "") + ".")
+    job = pool.submit(sweep_plots.figure_png, path / "tradeoff.png", dpi, sweep_plots.tradeoff, levels, group=group,
+                      colour_by=(design[0] if design and group is None else None), chatter_limit=chatter_limit,
+                      approx=bool(how))
+    figures.append(("tradeoff.png", job, lambda _: (
+        "Precision against chattering: each grid point is one marker (median chatter_tv, median rms_error)"
+        + (" per noise level" if how else "") + "; the line is the Pareto front (no grid point is better in both)"
+        + (f", one per `{group}`" if group else "") + (f" ({how})" if how else "")
+        + f"; dashed: the chatter limit {chatter_limit:.3g} /s of the best-setting table"
+        + (f"; other scenario dimensions {groups[1:]} are pooled" if len(groups) > 1 else "") + ".")))
     if samples is not None and "rms_error" in samples and np.isfinite(samples["rms_error"]).any():
-        fig = _histogram(samples)
-        save_png(fig, path / "rms_error_histogram.png", dpi=dpi)
-        doc.fig("rms_error_histogram.png", "Distribution of rms_error over all samples (diverged samples "
-                "excluded), log-spaced bins.")
+        job = pool.submit(sweep_plots.figure_png, path / "rms_error_histogram.png", dpi, sweep_plots.histogram,
+                          samples[["rms_error"]])
+        figures.append(("rms_error_histogram.png", job, lambda _: (
+            "Distribution of rms_error over all samples (diverged samples excluded), log-spaced bins.")))
+    for fname, job, caption in figures:  # in the order submitted
+        doc.fig(fname, caption(job.result()))
 
 
 def _fix_other_dims(summary, grid_keys, keep, cfg):
@@ -804,23 +809,6 @@ def _fix_other_dims(summary, grid_keys, keep, cfg):
         part = part[part[k] == v]
         said.append(f"{k} = {fmt(v)}")
     return part, ("at " + ", ".join(said)) if said else ""
-
-
-def _histogram(samples):
-    import matplotlib.pyplot as plt
-
-    v = samples["rms_error"].to_numpy(float)
-    v = v[np.isfinite(v)]
-    fig, ax = plt.subplots(figsize=(5.6, 2.6), constrained_layout=True)
-    pos = v[v > 0]
-    if pos.size and pos.max() / pos.min() > 10:
-        ax.hist(pos, bins=np.geomspace(pos.min(), pos.max(), 40), color="tab:blue", alpha=0.8)
-        ax.set_xscale("log")
-    else:
-        ax.hist(v, bins=40, color="tab:blue", alpha=0.8)
-    ax.set(xlabel=BY_NAME["rms_error"].label, ylabel="samples",
-           title=f"rms_error over {v.size} samples")
-    return fig
 
 
 def _gamma2_split(summary, g2):

@@ -32,7 +32,7 @@ from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from smojax.study.analysis import fmt  # noqa: E402,F401  (re-exported: the report and the plots format numbers alike)
 from smojax.dynamics.metrics import BY_NAME  # noqa: E402
-from smojax.report.plots import _ax  # noqa: E402
+from smojax.report.plots import _ax, save_png  # noqa: E402
 from smojax.dynamics.schemes import SCHEMES, boundary_layer_ratio  # noqa: E402
 
 # Labels of summary columns that are not a metric's statistic (the metrics' own: `metrics.METRICS`).
@@ -469,3 +469,34 @@ def sobol_figure(table: pd.DataFrame, metrics, grid_points, point_label=None, co
     fig.suptitle(f"what drives each metric: first-order S1 and total ST indices, {100 * confidence:g} % "
                  "bootstrap intervals", fontsize=9)
     return fig
+
+
+def histogram(samples):
+    """The distribution of rms_error over the samples (diverged ones excluded), log-spaced bins where
+    it spans more than a decade."""
+    v = samples["rms_error"].to_numpy(float)
+    v = v[np.isfinite(v)]
+    fig, ax = plt.subplots(figsize=(5.6, 2.6), constrained_layout=True)
+    pos = v[v > 0]
+    if pos.size and pos.max() / pos.min() > 10:
+        ax.hist(pos, bins=np.geomspace(pos.min(), pos.max(), 40), color="tab:blue", alpha=0.8)
+        ax.set_xscale("log")
+    else:
+        ax.hist(v, bins=40, color="tab:blue", alpha=0.8)
+    ax.set(xlabel=BY_NAME["rms_error"].label, ylabel="samples",
+           title=f"rms_error over {v.size} samples")
+    return fig
+
+
+def heatmap_png(path, dpi: int, title: str, *args, **kwargs) -> list[str]:
+    """`heatmap_figure(*args, **kwargs)` with the suptitle `title`, written as PNG to `path`; returns
+    its caption notes (a job of the report's workers, `report.pool`)."""
+    fig, notes = heatmap_figure(*args, **kwargs)
+    fig.suptitle(title, fontsize=9)
+    save_png(fig, path, dpi=dpi)
+    return notes
+
+
+def figure_png(path, dpi: int, draw, *args, **kwargs) -> None:
+    """The figure `draw(*args, **kwargs)` written as PNG to `path` (a job of the report's workers)."""
+    save_png(draw(*args, **kwargs), path, dpi=dpi)

@@ -15,12 +15,12 @@
   half-width needs.
 
 Each function works on arrays (one entry per grid point): a study of many grid points needs no
-Python loop. scipy.stats gives the distributions (binom, t, beta, norm).
+Python loop. scipy.stats gives the distributions (binom, t, beta, norm); it is imported where one is
+needed (1 s of start-up), so that a run's report, which imports this module, does not pay for it.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 CONFIDENCE = 0.95
 
@@ -39,6 +39,7 @@ def order_ranks(n, q: float, confidence: float = CONFIDENCE) -> tuple[np.ndarray
     samples (±∞)."""
     a = _alpha(confidence) / 2
     n = np.asarray(n, np.int64)
+    from scipy import stats
     lo = stats.binom.ppf(a, n, q)          # smallest k with F(k) ≥ α/2
     lo = np.where(stats.binom.cdf(lo, n, q) <= a, lo, lo - 1)  # largest k with F(k) ≤ α/2
     hi = stats.binom.ppf(1 - a, n, q)      # smallest k with F(k) ≥ 1 − α/2
@@ -72,6 +73,7 @@ def quantile_interval(values, groups, q: float, confidence: float = CONFIDENCE,
 def mean_interval(mean, std, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
     """Student's t interval mean ± t₁₋α/₂,ₙ₋₁ · std/√n (std with ddof 1); NaN where n < 2."""
     mean, std, n = (np.asarray(a, np.float64) for a in (mean, std, n))
+    from scipy import stats
     with np.errstate(invalid="ignore", divide="ignore"):
         t = stats.t.ppf(1 - _alpha(confidence) / 2, np.where(n >= 2, n - 1, np.nan))
         half = t * std / np.sqrt(n)
@@ -79,6 +81,8 @@ def mean_interval(mean, std, n, confidence: float = CONFIDENCE) -> tuple[np.ndar
 
 
 def _z(confidence: float) -> float:
+    from scipy import stats
+
     return float(stats.norm.ppf(1 - _alpha(confidence) / 2))
 
 
@@ -103,6 +107,7 @@ def clopper_pearson(k, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, n
     """The exact (Clopper–Pearson) interval of k/n, from the beta distribution; NaN where n = 0."""
     k, n = np.asarray(k, np.float64), np.asarray(n, np.float64)
     a = _alpha(confidence) / 2
+    from scipy import stats
     with np.errstate(invalid="ignore"):
         lo = np.where(k > 0, stats.beta.ppf(a, k, n - k + 1), 0.0)
         hi = np.where(k < n, stats.beta.ppf(1 - a, k + 1, n - k), 1.0)
