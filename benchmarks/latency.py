@@ -78,7 +78,7 @@ def main() -> None:
         scratch = Path(scratch)
         def bare_jax():
             bare.append(timed(BARE_JAX, HERE, dict(os.environ))[0])
-            print(f"bare jax: {bare[-1]:.2f} s", file=sys.stderr, flush=True)
+            print(f"bare jax: {bare[-1]:.2f} s load {os.getloadavg()[0]:.1f}", file=sys.stderr, flush=True)
 
         for rep in range(a.reps):
             bare_jax()
@@ -93,8 +93,8 @@ def main() -> None:
                             failures.append(f"{v} {n} {c}: exit {rc}: {err}")
                         times[(v, n, c)].append(s)
                         said = err[:err.index(")") + 1] if err.startswith("(compile") else ""
-                        print(f"rep {rep + 1} {v:6s} {c} {n}: {s:.2f} s {said}" + ("" if ok else f" (exit {rc})"),
-                              file=sys.stderr, flush=True)
+                        print(f"rep {rep + 1} {v:6s} {c} {n}: {s:.2f} s {said} load {os.getloadavg()[0]:.1f}"
+                              + ("" if ok else f" (exit {rc})"), file=sys.stderr, flush=True)
                     shutil.rmtree(cache, ignore_errors=True)
             bare_jax()
     med = {k: statistics.median(v) for k, v in times.items()}
