@@ -131,3 +131,21 @@ def test_jit_keeps_one_program_per_argument_structure(kept):
     again = programs.jit(update, key="descent")  # a new process, as it were: loaded, not traced
     again(np.ones(2), State(np.int32(0), np.full(2, 2.0)), 0.1)
     assert len(traced) == 1
+
+
+def test_the_lipschitz_jacobian_is_kept_only_for_a_named_function():
+    """A module-level f is named by module and name (its source is in the key); a lambda or a
+    closure, whose captured values a name does not fix, is traced on every run."""
+    from smojax.model.examples import EXAMPLE_6_1
+    from smojax.study.checks import _kept_name
+
+    assert _kept_name(EXAMPLE_6_1) == "smojax.model.examples:_f_61"
+    c = 0.5
+    assert _kept_name(EXAMPLE_6_1.replace(f=lambda t, x, u, p: 0 * x)) is None
+    assert _kept_name(EXAMPLE_6_1.replace(f=lambda t, x, u, p, c=c: c * x)) is None
+
+    def closure(t, x, u, p):
+        return c * x
+
+    assert _kept_name(EXAMPLE_6_1.replace(f=closure)) is None
+    assert _kept_name(EXAMPLE_6_1.replace(f=None)) is None

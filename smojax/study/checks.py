@@ -225,20 +225,37 @@ def disturbance_matching(dec: Decoupled, amplitude) -> Matching:
 
 
 @functools.lru_cache(maxsize=None)
-def _jacobian_fn(f):
+def _jacobian_fn(f, kept=None):
     """jit(vmap(jacfwd(f̄))) for one nonlinearity, compiled once per shape and reused: (∂f̄/∂z, f̄)
-    at each point (the value rides along as jacfwd's aux, in the same program)."""
+    at each point (the value rides along as jacfwd's aux, in the same program). `kept` (the
+    nonlinearity's name, `_kept_name`): its program is also kept across runs (`engine.programs`)."""
     import jax
 
     def fbar(z, u, t, T, Tinv, params):
         y = T @ f(t, Tinv @ z, u, params)
         return y, y
 
-    return jax.jit(jax.vmap(jax.jacfwd(fbar, has_aux=True), in_axes=(0, 0, 0, None, None, None)))
+    fn = jax.vmap(jax.jacfwd(fbar, has_aux=True), in_axes=(0, 0, 0, None, None, None))
+    if kept is None:
+        return jax.jit(fn)
+    from smojax.engine import programs
+
+    return programs.jit(fn, key=dict(program="lipschitz", f=kept))
 
 
-def _fbar_jacobians(f, T, Tinv, params, Z, U, t):
-    return _jacobian_fn(f)(Z, U, t, T, Tinv, params)
+def _kept_name(system: Plant):
+    """'module:name' of the plant's f where it is a module-level function (the program key hashes the
+    sources of smojax and of every loaded user file, so the name fixes the function); None for a
+    lambda or a closure, whose captured values a name does not fix: traced on each run."""
+    f = system.f
+    if f is None or getattr(f, "__closure__", None) or "<" in getattr(f, "__qualname__", "<"):
+        return None
+    return f"{getattr(f, '__module__', '?')}:{f.__qualname__}"
+
+
+def _fbar_jacobians(system: Plant, T, Tinv, params, Z, U, t):
+    return _jacobian_fn(system.nonlinearity if system.f is None else system.f, _kept_name(system))(
+        Z, U, t, T, Tinv, params)
 
 
 def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, seed: int = 0,
@@ -257,7 +274,7 @@ def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, 
     U = rng.uniform(-box, box, (samples, nu))
     t = rng.uniform(0.0, t_final, samples)
     params = {k: jnp.asarray(v) for k, v in m["params"].items()}
-    J, F = (np.asarray(a) for a in _fbar_jacobians(system.nonlinearity, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
+    J, F = (np.asarray(a) for a in _fbar_jacobians(system, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
                                                    params, Z, U, t))  # (samples, n, n), (samples, n)
     Tinv = np.asarray(dec.Tinv)
     _refuse_non_finite(system, J, F @ Tinv.T, Z @ Tinv.T, U, t, box)  # f and x in the plant's coordinates
