@@ -134,6 +134,18 @@ def test_an_interrupted_lbfgs_tuning_resumes_to_the_same_result(tmp_path, capsys
     _same_tuning(lbfgs_tuned[1], tmp_path / "b")
 
 
+def test_resume_accepts_the_config_it_was_started_with(tmp_path):
+    """The resolved config is compared as the folder keeps it: an explicit default of another law's
+    parameter (observer.tau for the smooth law, as the shipped tune file has it) is the same config."""
+    from smojax.study import tune_state
+
+    cfg = _cfg(**{"observer.tau": 0.01})
+    tune_state.start(tmp_path / "t", cfg)
+    assert tune_state.check_folder(tmp_path / "t", cfg, resume=True, overwrite=False) is True
+    with pytest.raises(ConfigError, match=r"different config \(differs in: seed\)"):
+        tune_state.check_folder(tmp_path / "t", dict(cfg, seed=cfg["seed"] + 1), resume=True, overwrite=False)
+
+
 def test_tune_resume_through_the_cli(tmp_path, capsys, monkeypatch):
     """SIGTERM mid-tuning prints the resume command; that command, run as printed, ends with the
     uninterrupted tuning's path (Adam, its moments kept); a different config, a damaged progress
