@@ -346,21 +346,23 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
         opt, update = _optimiser(spec, obj, train)
         if work is not None and resumed:
             pr = tune_state.load(work, keys, spec.n_runs, spec.steps, opt.init(jnp.zeros(len(keys))))
-        rows, runs = pr.rows, pr.runs
+        rows, runs, resumed_at = pr.rows, pr.runs, pr
         t0, seconds0, compile0 = time.perf_counter(), pr.seconds, pr.compile_seconds
 
         def save(run, step, u=None, state=None):
-            pr.run, pr.step, pr.u, pr.opt_state = run, step, u, None if state is None else jax.tree.leaves(state)
+            nonlocal pr
+            now = dataclasses.replace(pr, run=run, step=step, u=u, opt_state=None if state is None else jax.tree.leaves(
+                state), seconds=seconds0 + time.perf_counter() - t0, compile_seconds=compile0 + clock.seconds)
             if work is not None:
-                pr.seconds, pr.compile_seconds = seconds0 + time.perf_counter() - t0, compile0 + clock.seconds
-                tune_state.save(work, pr, keys)
+                tune_state.save(work, now, keys)
+            pr = now  # what the folder holds (the hint says so)
             if on_step is not None:
                 on_step(run, step)
 
         try:
-            for r in range(pr.run, spec.n_runs):
-                if r == pr.run and pr.step > 0:  # resumed inside this run
-                    k0, u, state = pr.step, jnp.asarray(pr.u), pr.opt_state
+            for r in range(resumed_at.run, spec.n_runs):
+                if r == resumed_at.run and resumed_at.step > 0:  # resumed inside this run
+                    k0, u, state = resumed_at.step, jnp.asarray(resumed_at.u), resumed_at.opt_state
                 else:
                     k0, u = 0, jnp.asarray([p.to_u(p.starts[r]) for p in spec.params])
                     state = opt.init(u)
