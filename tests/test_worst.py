@@ -2,6 +2,7 @@
 disturbance amplitude and phase follow by hand, found by the gradient search within 1 %."""
 from __future__ import annotations
 
+import io
 import json
 import math
 
@@ -154,10 +155,30 @@ validate = 4
 bounds = [2.0, 40.0]
 start = 10.0
 """
-    res = tune(load(str(_write(tmp_path, text))), tmp_path / "out", progress=False)
+    cfg = load(str(_write(tmp_path, text)), ["worst.method=cma"])  # a fixed budget: two runs agree (below)
+    res = tune(cfg, tmp_path / "out", progress=False)
     rb = res["robust"]
     assert len(rb["rounds"]) == 2 and rb["held_out_seed"] != 1
     for d in rb["designs"].values():
         assert 2.0 < d["params"]["observer.rho1"] < 40.0 and d["worst"] > 0 and d["typical"] > 0
     assert res["tuned"] == rb["designs"]["robust"]["params"]
     assert (tmp_path / "out" / "tune.json").is_file()
+
+    # interrupted once round 2's worst case is found (saved), resumed: round 2 is not searched again
+    # and the tuning ends bit for bit where the uninterrupted one did (CMA-ES spends a fixed budget; the
+    # gradient search's ascent is as long as its measured cost allows, so two runs of it may differ)
+    saved = []
+
+    def stop(run, step):
+        saved.append((run, step))
+        if len(saved) == 9:  # (0, 1…4) the nominal descent, (1, 0) twice, (1, 1), (1, 2), then (1, 2) found
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        tune(cfg, tmp_path / "again", progress=False, on_step=stop, stream=io.StringIO())
+    assert saved[-2:] == [(1, 2), (1, 2)]
+    saved.clear()
+    again = tune(cfg, tmp_path / "again", progress=False, resume=True, on_step=lambda r, k: saved.append((r, k)))
+    assert saved == [(1, 3), (1, 4)]
+    assert again["robust"] == res["robust"] and again["tuned"] == res["tuned"] and again["runs"] == res["runs"]
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "again" / "tune.parquet"),
+                                  pd.read_parquet(tmp_path / "out" / "tune.parquet"), check_exact=True)

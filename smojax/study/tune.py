@@ -308,20 +308,8 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
     study = parse_study(dict(cfg, sweep=sweep), base) if sweep["random"] else Study((), (), sweep["n_per_point"], cfg["seed"])
     train = jnp.arange(spec.train)
     val = jnp.arange(spec.train, spec.train + spec.validate)
-    if spec.worst is not None:
-        if resume:
-            raise ConfigError("tune --resume: a tuning with objective = \"worst\" keeps no progress (its rounds "
-                              "alternate searches and descents); run it again without --resume")
-        if out is not None:
-            results.check_target(out, overwrite=overwrite)
-        with float64(), results.CompileClock() as clock:
-            res, rows = robust(exp, study, spec, train, val, stream if progress else None)
-        res["compile_seconds"] = clock.seconds
-        if out is not None:
-            _write(out, cfg, res, pd.DataFrame(rows), finish, warnings)
-        return res
-    keys = [p.key for p in spec.params]
     staging = work = None
+    resumed = False
     if out is not None:  # the folder is checked and started before anything is computed
         resumed = tune_state.check_folder(out, cfg, resume, overwrite)
         work = staging = results.make_staging(out) if overwrite and out.is_dir() and any(out.iterdir()) else None
@@ -332,73 +320,40 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
             except BaseException:
                 _drop(staging)
                 raise
-    pr = tune_state.Progress()
+    keeper = None
 
     def hint() -> str:
         if staging is not None:
             return f"the tuning in {out} is untouched (the new one was computed apart and is dropped)"
-        return (f"the tuning is saved in {out} before run {pr.run + 1} of {spec.n_runs}, step {pr.step} of "
-                f"{spec.steps}; resume with:\n  {resume_command or f'smojax tune CONFIG --out {out} --resume'}")
+        at = keeper.pr if keeper is not None else tune_state.Progress()
+        where = (f"before run {at.run + 1} of {spec.n_runs}, step {at.step} of {spec.steps}" if spec.worst is None
+                 else f"before step {at.step} of {spec.steps * spec.worst_rounds} of the "
+                      f"{'nominal' if at.run == 0 else 'robust'} descent")
+        return (f"the tuning is saved in {out} {where}; resume with:\n  "
+                f"{resume_command or f'smojax tune CONFIG --out {out} --resume'}")
+
+    def keep(layout, template):
+        """The Keeper of this tuning, from the folder's progress when it resumes."""
+        nonlocal keeper
+        pr = tune_state.load(work, [p.key for p in spec.params], layout, template) if resumed else None
+        keeper = tune_state.Keeper(work, [p.key for p in spec.params], pr or tune_state.Progress(), clock, on_step)
+        return keeper
 
     with float64(), results.CompileClock() as clock:
-        obj = Objective(exp, study, spec, key=cfg)
-        loss = obj.jit(lambda u: obj._loss(u, train), "loss")
-        opt, update = _optimiser(spec, obj, train)
-        if work is not None and resumed:
-            pr = tune_state.load(work, keys, spec.n_runs, spec.steps, opt.init(jnp.zeros(len(keys))))
-        rows, runs, resumed_at = pr.rows, pr.runs, pr
-        t0, seconds0, compile0 = time.perf_counter(), pr.seconds, pr.compile_seconds
-
-        def save(run, step, u=None, state=None):
-            nonlocal pr
-            now = dataclasses.replace(pr, run=run, step=step, u=u, opt_state=None if state is None else jax.tree.leaves(
-                state), seconds=seconds0 + time.perf_counter() - t0, compile_seconds=compile0 + clock.seconds)
-            if work is not None:
-                tune_state.save(work, now, keys)
-            pr = now  # what the folder holds (the hint says so)
-            if on_step is not None:
-                on_step(run, step)
-
         try:
-            for r in range(resumed_at.run, spec.n_runs):
-                if r == resumed_at.run and resumed_at.step > 0:  # resumed inside this run
-                    k0, u, state = resumed_at.step, jnp.asarray(resumed_at.u), resumed_at.opt_state
-                else:
-                    k0, u = 0, jnp.asarray([p.to_u(p.starts[r]) for p in spec.params])
-                    state = opt.init(u)
-                for k in range(k0, spec.steps + 1):
-                    if k < spec.steps:
-                        u_next, state, j = update(u, state)  # j: the training objective at u
-                    else:
-                        j = loss(u)
-                    mv = {n: np.asarray(v) for n, v in obj.metrics(u, val).items()}
-                    jv = float(obj.value(mv))
-                    xs = {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}
-                    rows.append({"run": r, "step": k, **xs, "train_objective": float(j), "validation_objective": jv,
-                                 "validation_rms_error": float(np.mean(mv["rms_error"])),
-                                 "validation_chatter_tv": float(np.mean(mv["chatter_tv"]))})
-                    if progress and (k % 10 == 0 or k == spec.steps):
-                        print(f"run {r + 1}/{spec.n_runs} step {k}/{spec.steps}: train {float(j):.4g}, "
-                              f"validation {jv:.4g}  " + " ".join(f"{kk} = {v:.4g}" for kk, v in xs.items()),
-                              file=stream)
-                    if k < spec.steps:
-                        u = u_next
-                        save(r, k + 1, u, state)
-                runs.append({"start": {p.key: p.starts[r] for p in spec.params}, "tuned": xs, "validation": {
-                    n: float(np.mean(mv[n])) for n in FLOAT_METRICS} | {"objective": jv, "objective_sem": float(
-                        np.std(mv[spec.objective], ddof=1) / math.sqrt(spec.validate))}})
-                save(r + 1, 0)
-            tune_s = seconds0 + time.perf_counter() - t0  # the map's seconds are its own
-            grid = _map(obj, spec, val) if spec.map else None
+            if spec.worst is not None:
+                res, rows = robust(exp, study, spec, train, val, keep, stream if progress else None)
+            else:
+                res, rows = _descend(exp, study, spec, train, val, keep, cfg, stream if progress else None)
         except KeyboardInterrupt:
             if work is not None:
                 _drop(staging)
                 print(f"\ninterrupted: {hint()}", file=stream)
             raise
         except OSError as exc:
-            if work is None:
-                raise
             _drop(staging)
+            if work is None or isinstance(exc, results.ResultsExistError):  # a refused progress file
+                raise
             raise results.ResultsWriteError(f"writing {work} failed ({exc.strerror or exc}"
                                             + (f": {exc.filename}" if getattr(exc, "filename", None) else "")
                                             + f"); {hint()}\n(free some space or fix the folder's permissions "
@@ -406,18 +361,60 @@ def tune(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = 
         except BaseException:
             _drop(staging)
             raise
+    res["compile_seconds"] = keeper.compile_seconds()
+    if out is not None:
+        _write(out, cfg, res, pd.DataFrame(rows), finish, warnings, work=work, staging=staging)
+    return res
+
+
+def _descend(exp: Experiment, study: Study, spec: TuneSpec, train, val, keep, cfg, stream=None) -> tuple[dict, list]:
+    """Every start's descent of the mean objective over the training samples, each step saved
+    (`keep(layout, template)` → the `tune_state.Keeper`, resumed where the folder's progress is),
+    validated at every step; then the map."""
+    obj = Objective(exp, study, spec, key=cfg)
+    loss = obj.jit(lambda u: obj._loss(u, train), "loss")
+    opt, update = _optimiser(spec, obj, train)
+    keeper = keep(tune_state.descent(spec.n_runs, spec.steps), opt.init(jnp.zeros(len(spec.params))))
+    at = keeper.pr
+    rows, runs = at.rows, at.runs
+    for r in range(at.run, spec.n_runs):
+        if r == at.run and at.step > 0:  # resumed inside this run
+            k0, u, state = at.step, jnp.asarray(at.u), at.opt_state
+        else:
+            k0, u = 0, jnp.asarray([p.to_u(p.starts[r]) for p in spec.params])
+            state = opt.init(u)
+        for k in range(k0, spec.steps + 1):
+            if k < spec.steps:
+                u_next, state, j = update(u, state)  # j: the training objective at u
+            else:
+                j = loss(u)
+            mv = {n: np.asarray(v) for n, v in obj.metrics(u, val).items()}
+            jv = float(obj.value(mv))
+            xs = {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}
+            rows.append({"run": r, "step": k, **xs, "train_objective": float(j), "validation_objective": jv,
+                         "validation_rms_error": float(np.mean(mv["rms_error"])),
+                         "validation_chatter_tv": float(np.mean(mv["chatter_tv"]))})
+            if stream is not None and (k % 10 == 0 or k == spec.steps):
+                print(f"run {r + 1}/{spec.n_runs} step {k}/{spec.steps}: train {float(j):.4g}, "
+                      f"validation {jv:.4g}  " + " ".join(f"{kk} = {v:.4g}" for kk, v in xs.items()), file=stream)
+            if k < spec.steps:
+                u = u_next
+                keeper.save(r, k + 1, u, state)
+        runs.append({"start": {p.key: p.starts[r] for p in spec.params}, "tuned": xs, "validation": {
+            n: float(np.mean(mv[n])) for n in FLOAT_METRICS} | {"objective": jv, "objective_sem": float(
+                np.std(mv[spec.objective], ddof=1) / math.sqrt(spec.validate))}})
+        keeper.save(r + 1, 0)
+    tune_s = keeper.seconds()  # the map's seconds are its own
+    grid = _map(obj, spec, val) if spec.map else None
     best = min(range(len(runs)), key=lambda i: runs[i]["validation"]["objective"])
     res = dict(tuned=runs[best]["tuned"], best_run=best, runs=runs, objective=spec.objective,
                chatter_weight=spec.chatter_weight, chatter_limit=spec.chatter_limit, penalty=spec.penalty,
                train=spec.train, validate=spec.validate, steps=spec.steps, learning_rate=spec.learning_rate,
-               optimiser=OPTIMISERS[spec.optimiser], tune_seconds=tune_s, compile_seconds=compile0 + clock.seconds,
-               simulation_steps=exp.n_steps,
+               optimiser=OPTIMISERS[spec.optimiser], tune_seconds=tune_s, simulation_steps=exp.n_steps,
                params={p.key: dict(bounds=[p.lo, p.hi], scale="log" if p.log else "linear") for p in spec.params})
     if grid is not None:  # the summary, and the map itself for the report's figure
         res["map"] = grid["summary"] | {"axes": [a.tolist() for a in grid["axes"]], "objective": grid["J"].tolist()}
-    if out is not None:
-        _write(out, cfg, res, pd.DataFrame(rows), finish, warnings, work=work, staging=staging)
-    return res
+    return res, rows
 
 
 def _drop(staging: Path | None) -> None:
@@ -425,7 +422,7 @@ def _drop(staging: Path | None) -> None:
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=None) -> tuple[dict, list]:
+def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, keep, stream=None) -> tuple[dict, list]:
     """objective = "worst": minimise over the tuned parameters the worst case over the [worst]
     uncertainty, by a growing set of worst cases. Each of `worst_rounds` rounds searches the worst
     case of the current design (smojax/study/falsify.py, seed + round) and adds it to the set, then
@@ -433,7 +430,9 @@ def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=Non
     padded with copies of its first case, which leave the max unchanged, so it compiles once). The
     nominally tuned design (Adam on the mean metric over the `train` samples, the same steps in all)
     is the comparison. Both are validated on a held-out worst-case search with a fresh seed
-    (seed + HELD_OUT) and on the `validate` samples (their typical case)."""
+    (seed + HELD_OUT) and on the `validate` samples (their typical case). Every step is saved
+    (`keep`, as `_descend`): run 0 the nominal descent, run 1 the robust one, with the nominal
+    design and the worst cases found so far."""
     import optax
 
     from smojax.study.falsify import SEARCHES, Problem
@@ -458,32 +457,42 @@ def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=Non
     step = jax.jit(lambda u, state, g: (lambda upd, st: (optax.apply_updates(u, upd), st))(*opt.update(g, state, u)))
     xs = lambda u: {p.key: float(p.to_x(u[i])) for i, p in enumerate(spec.params)}  # noqa: E731
     u0 = jnp.asarray([p.to_u(p.starts[0]) for p in spec.params])
-    t0 = time.perf_counter()
+    keeper = keep(tune_state.robust_descent(total), opt.init(u0))
+    at = keeper.pr
+    resumed = lambda phase: (jnp.asarray(at.u), at.opt_state) if at.run == phase and at.step else (u0, opt.init(u0))  # noqa: E731
     # the nominal design: Adam on the mean metric over the training samples
-    u, state = u0, opt.init(u0)
-    for _ in range(total):
-        j, g = nominal.loss_and_grad(u, train)
-        u, state = step(u, state, g)
-    u_nominal = u
-    # the robust design: a growing set of worst cases
-    rows, cases, found = [], [], []
-    u, state = u0, opt.init(u0)
-    for r in range(spec.worst_rounds):
-        best = search(u, w.seed + r)
-        cases.append(best)
-        found.append({"design": xs(u), "worst": best["objective"], "values": {b.key: best[b.key] for b in w.boxes}})
-        say(f"robust round {r + 1}/{spec.worst_rounds}: worst {metric} {best['objective']:.4g} at "
-            + " ".join(f"{k} = {v:.4g}" for k, v in xs(u).items()))
-        pad = cases + [cases[0]] * (spec.worst_rounds - len(cases))
-        s = jnp.asarray([[prob.spec.boxes[i].coordinate(c[b.key]) for i, b in enumerate(w.boxes)] for c in pad])
-        keys = prob.keys([c["noise_seed"] for c in pad])
-        for k in range(spec.steps):
-            j, g = vg(u, s, keys)
-            rows.append({"run": 0, "step": r * spec.steps + k, **xs(u), "train_objective": float(j),
-                         "validation_objective": math.nan, "validation_rms_error": math.nan,
-                         "validation_chatter_tv": math.nan})
+    if at.run == 0:
+        u, state = resumed(0)
+        for i in range(at.step, total):
+            j, g = nominal.loss_and_grad(u, train)
             u, state = step(u, state, g)
-    tune_s = time.perf_counter() - t0
+            keeper.save(0, i + 1, u, state)
+        keeper.save(1, 0, u_nominal=np.asarray(u).tolist())
+    r0 = at.step // spec.steps if at.run == 1 else 0  # the round it resumes in: its case may be found
+    u_nominal, cases, found = _robust_record(keeper, w, len(spec.params), (r0, min(r0 + 1, spec.worst_rounds)))
+    # the robust design: a growing set of worst cases
+    rows = at.rows
+    u, state = resumed(1)
+    s = keys = None
+    for i in range(at.step if at.run == 1 else 0, total):
+        r, k = divmod(i, spec.steps)
+        if k == 0 and len(cases) == r:
+            best = search(u, w.seed + r)
+            cases.append(best)
+            found.append({"design": xs(u), "worst": best["objective"], "values": {b.key: best[b.key] for b in w.boxes}})
+            say(f"robust round {r + 1}/{spec.worst_rounds}: worst {metric} {best['objective']:.4g} at "
+                + " ".join(f"{kk} = {v:.4g}" for kk, v in xs(u).items()))
+            keeper.save(1, i, *((u, state) if i else ()), cases=cases, found=found)
+        if s is None or k == 0:
+            pad = cases + [cases[0]] * (spec.worst_rounds - len(cases))
+            s = jnp.asarray([[prob.spec.boxes[b].coordinate(c[box.key]) for b, box in enumerate(w.boxes)] for c in pad])
+            keys = prob.keys([c["noise_seed"] for c in pad])
+        j, g = vg(u, s, keys)
+        rows.append({"run": 0, "step": i, **xs(u), "train_objective": float(j), "validation_objective": math.nan,
+                     "validation_rms_error": math.nan, "validation_chatter_tv": math.nan})
+        u, state = step(u, state, g)
+        keeper.save(1, i + 1, u, state)
+    tune_s = keeper.seconds()
     designs = {}
     for name, uu in (("robust", u), ("nominal", u_nominal)):
         held = search(uu, w.seed + HELD_OUT)
@@ -504,6 +513,24 @@ def robust(exp: Experiment, study: Study, spec: TuneSpec, train, val, stream=Non
                robust={"metric": metric, "rounds": found, "held_out_seed": w.seed + HELD_OUT, "designs": designs,
                        "budget": w.budget, "starts": w.starts, "method": w.method})
     return res, rows
+
+
+def _robust_record(keeper, w: WorstSpec, n: int, found_so_far: tuple[int, int]) -> tuple:
+    """(the nominal design's u, the worst cases found, their records) of a robust tuning's progress,
+    checked against `n` parameters and between found_so_far[0] and [1] cases (a folder is untrusted:
+    a damaged record is refused, not half used)."""
+    x = keeper.pr.extra
+    cases, found = x.get("cases", []), x.get("found", [])
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+    ok = isinstance(x.get("u_nominal"), list) and len(x["u_nominal"]) == n and all(map(number, x["u_nominal"]))
+    ok = (ok and isinstance(cases, list) and isinstance(found, list) and len(found) == len(cases)
+          and found_so_far[0] <= len(cases) <= found_so_far[1])
+    ok = ok and all(isinstance(c, dict) and isinstance(c.get("noise_seed"), int) and number(c.get("objective"))
+                    and all(number(c.get(b.key)) for b in w.boxes) for c in cases)
+    if not ok:
+        raise tune_state.damaged(keeper.folder, "its robust tuning's record (the nominal design, the worst cases) "
+                                 "is not one this tuning writes")
+    return jnp.asarray(x["u_nominal"], float), list(cases), list(found)
 
 
 def _map(obj: Objective, spec: TuneSpec, val) -> dict:
@@ -530,15 +557,10 @@ def _map(obj: Objective, spec: TuneSpec, val) -> dict:
         "validation_rms_error": float(rms[a, b]), "seconds": map_s, "simulations": int(n * n * len(val))})
 
 
-def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish, warnings=None, work: Path | None = None,
-           staging: Path | None = None) -> None:
+def _write(out: Path, cfg: dict, res: dict, path: pd.DataFrame, finish, warnings, work: Path,
+           staging: Path | None) -> None:
     """The tune's files: into `work` (its staging folder, or `out` itself when the tuning was written
-    there as it went), then `finish(folder)` and the staging folder moved into place. Without
-    `work` (objective = "worst"), a new staging folder holds them."""
-    if work is None:
-        staging = work = results.make_staging(out)
-        results.claim(staging, "tune")
-        results.write_config(staging, cfg)
+    there as it went), then `finish(folder)` and the staging folder moved into place."""
     try:
         # run_seconds: the descent and the map without their compilation (which JAX does on first calls)
         busy = res["tune_seconds"] + (res["map"]["seconds"] if "map" in res else 0.0)
