@@ -1,8 +1,8 @@
 """The results folder of a study, for resuming it: the chunk files (`chunk_path`, whose names
-`engine.store` keeps), which chunks are
-done (`done_chunks`), the check of the folder before a study starts or resumes (`prepare`), the
-files a new study writes first (`start_folder`), the rows of all chunks (`read_samples`), and the
-command that resumes an interrupted study (`resume_command`)."""
+`engine.store` keeps), which chunks are done (`done_chunks`), the check of the folder before a
+study starts or resumes (`prepare`; its parts `check_folder`, `read_state` and `check_same_config`
+serve a tune's --resume too), the files a new study writes first (`start_folder`), the rows of all
+chunks (`read_samples`), and the command that resumes an interrupted study or tune (`resume_command`)."""
 from __future__ import annotations
 
 import json
