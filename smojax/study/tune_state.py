@@ -43,7 +43,7 @@ RUN_VALUES = (*FLOAT_METRICS, "objective", "objective_sem")  # a run's "validati
 @dataclass
 class Progress:
     """Where a tuning stands: `run`, `step` are the next to compute; `u` and `opt_state` (the
-    optimiser state's leaves) are those before that step, None at a run's step 0 (then it starts
+    optimiser's state, a pytree) are those before that step, None at a run's step 0 (then it starts
     from its start values and `opt.init`); `rows`, `runs` what tune.parquet and tune.json hold so
     far; the seconds of the sessions so far."""
     run: int = 0
@@ -97,8 +97,7 @@ class Keeper:
     def save(self, run: int, step: int, u=None, state=None, **extra) -> None:
         """The position (run, step) reached, with u and the optimiser state there (None at a
         run's step 0); `extra` (JSON values) replaces those keys of `pr.extra`."""
-        now = dataclasses.replace(self.pr, run=run, step=step, u=u, extra={**self.pr.extra, **extra},
-                                  opt_state=None if state is None else jax.tree.leaves(state),
+        now = dataclasses.replace(self.pr, run=run, step=step, u=u, opt_state=state, extra={**self.pr.extra, **extra},
                                   seconds=self.seconds(), compile_seconds=self.compile_seconds())
         if self.folder is not None:
             save(self.folder, now, self.keys)
@@ -152,7 +151,7 @@ def save(folder: Path, pr: Progress, keys) -> None:
         arrays["extra"] = np.array(json.dumps(pr.extra))
     if pr.u is not None:
         arrays["u"] = np.asarray(pr.u)
-        arrays.update({f"opt_{i:03d}": np.asarray(leaf) for i, leaf in enumerate(pr.opt_state)})
+        arrays.update({f"opt_{i:03d}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(pr.opt_state))})
     results.write_npz(folder / PROGRESS, arrays)
 
 
