@@ -146,6 +146,28 @@ def test_resume_accepts_the_config_it_was_started_with(tmp_path):
         tune_state.check_folder(tmp_path / "t", dict(cfg, seed=cfg["seed"] + 1), resume=True, overwrite=False)
 
 
+@pytest.mark.parametrize("extra", [
+    {"u_nominal": [0.1, "x"]},  # not numbers
+    {"u_nominal": [0.1]},  # one value for two parameters
+    {"u_nominal": [0.1, 0.2], "cases": [{"noise_seed": 1, "objective": 0.5}], "found": [{}]},  # the box key missing
+    {"u_nominal": [0.1, 0.2], "cases": [], "found": []},  # no case where one is due
+    {"u_nominal": [0.1, 0.2], "cases": [{"noise_seed": "1", "objective": 0.5, "k": 1.0}], "found": [{}]},
+])
+def test_a_robust_tunings_record_that_it_did_not_write_is_refused(tmp_path, extra):
+    from types import SimpleNamespace
+
+    from smojax.engine.store import ResultsExistError
+    from smojax.study.tune import _robust_record
+    from smojax.study.tune_state import Progress
+
+    keeper = SimpleNamespace(pr=Progress(run=1, step=1, extra=extra), folder=tmp_path)
+    w = SimpleNamespace(boxes=[SimpleNamespace(key="k")])
+    with pytest.raises(ResultsExistError, match="tune-progress.npz is damaged .its robust tuning's record"):
+        _robust_record(keeper, w, 2, (1, 1))
+    good = {"u_nominal": [0.1, 0.2], "cases": [{"noise_seed": 1, "objective": 0.5, "k": 1.0}], "found": [{}]}
+    assert _robust_record(SimpleNamespace(pr=Progress(extra=good), folder=tmp_path), w, 2, (1, 1))[1] == good["cases"]
+
+
 def test_tune_resume_through_the_cli(tmp_path, capsys, monkeypatch):
     """SIGTERM mid-tuning prints the resume command; that command, run as printed, ends with the
     uninterrupted tuning's path (Adam, its moments kept); a different config, a damaged progress
