@@ -32,7 +32,8 @@ def _ax(ax, figsize=FIGSIZE):
 
 
 def save_png(fig, path, dpi: int = DPI, colors: int = 256, close: bool = True) -> Path:
-    """Save `fig` as a compact PNG (`path` a path or a binary file object): rendered at `dpi`, reduced to a `colors`-entry palette, optimised.
+    """Save `fig` as a compact PNG (`path` a path or a binary file object): rendered at `dpi`, reduced
+    to a `colors`-entry palette, optimised.
 
     Line plots and heatmaps lose nothing visible in the palette and come out 2–4× smaller, which keeps
     report folders small enough for git. Closes the figure unless `close` is False (to draw it again).
