@@ -30,10 +30,10 @@ def test_workers_draw_the_same_pngs(tmp_path, monkeypatch):
         assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "there" / name).read_bytes(), name
 
 
-def test_no_workers_when_told_or_the_cores_are_busy(monkeypatch):
-    monkeypatch.setenv(pool.ENV, "0")
+def test_no_workers_unless_asked(monkeypatch):
+    monkeypatch.delenv(pool.ENV, raising=False)
     assert pool.workers() == 0 and not pool.start()
-    monkeypatch.delenv(pool.ENV)
-    monkeypatch.setattr(pool.os, "getloadavg", lambda: (64.0, 64.0, 64.0))
-    assert pool.workers() == 0 and not pool.start()
+    for value in ("0", "1", "two"):
+        monkeypatch.setenv(pool.ENV, value)
+        assert pool.workers() < 2 and not pool.start()
     assert pool.submit(sum, [1, 2]).result() == 3  # drawn here
