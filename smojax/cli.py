@@ -58,7 +58,7 @@ def cmd_run(args) -> int:
     cfg = _load(args)
     out = _out(args, cfg)
     results.check_target(out, overwrite=args.overwrite)  # a refused folder before any computing
-    finish = _report(args, workers="run")  # its figure workers start now, while this process computes
+    finish = _report(args, workers="run")  # figure workers, where asked for, start now: while this computes
     _jax_setup()
     from smojax.study.run import run
 
