@@ -10,7 +10,7 @@ setup: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	# the pip that venv brings (22.3 or later with Python 3.11) installs the editable package: no upgrade first
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $(STAMP)
 
