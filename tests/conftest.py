@@ -9,6 +9,7 @@ here. Every program is kept, however fast it compiled. SMOJAX_XLA_CACHE=off (or 
 import os
 
 import jax
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 
@@ -21,3 +22,21 @@ def pytest_configure(config):
     from smojax.engine.runner import use_compilation_cache
 
     use_compilation_cache()
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist reads the xdist_group marks (pytest-xdist's --dist loadgroup)
+def pytest_collection_modifyitems(config, items):
+    """How the two workers share the suite (`--dist loadgroup` in pyproject.toml).
+
+    * The tests of a module that use its module-scoped fixtures (a study run once, a results folder)
+      form one xdist group, so they run on one worker and each fixture is computed once. Spread over both
+      workers, each worker computed it (test_worst's linear study: 27 s of CPU, twice).
+    * The other tests go one at a time to whichever worker is free, the tests marked slow first: a
+      worker that takes a 40-s test last leaves the other core idle meanwhile.
+    """
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info and any(d and d[-1].scope == "module" for d in info.name2fixturedefs.values()):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    if hasattr(config, "workerinput"):  # a worker's collection; a serial run keeps the file order
+        items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: file order within each
