@@ -8,9 +8,9 @@ STAMP := $(VENV)/.installed
 
 setup: $(STAMP)
 
+# The pip that venv brings (22.3 or later with Python 3.11) installs the editable package: no upgrade first.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	# the pip that venv brings (22.3 or later with Python 3.11) installs the editable package: no upgrade first
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $(STAMP)
 

@@ -34,9 +34,10 @@ def pytest_collection_modifyitems(config, items):
     * The other tests go one at a time to whichever worker is free, the tests marked slow first: a
       worker that takes a 40-s test last leaves the other core idle meanwhile.
     """
+    if not hasattr(config, "workerinput"):  # not an xdist worker's collection: a serial run keeps the file order
+        return
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         if info and any(d and d[-1].scope == "module" for d in info.name2fixturedefs.values()):
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
-    if hasattr(config, "workerinput"):  # a worker's collection; a serial run keeps the file order
-        items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: file order within each
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: file order within each
