@@ -18,11 +18,11 @@ from typing import Sequence
 
 
 def _out(args, cfg) -> Path:
-    args.results = Path(args.out) if args.out else Path("results") / cfg["name"]  # beside it: a bug report
+    args.results = Path(args.out) if args.out else Path("results") / cfg.name  # beside it: a bug report
     return args.results
 
 
-def _load(args) -> dict:
+def _load(args):
     from smojax.config import load
 
     return load(args.config, args.set)
@@ -62,12 +62,12 @@ def cmd_run(args) -> int:
     _jax_setup()
     from smojax.study.run import run
 
-    warnings = _admissible(cfg, args.force)  # a bad plant or design: refused before the lock leaves a trace
+    cfg, warnings = _admissible(cfg, args.force)  # a bad plant or design: refused before the lock leaves a trace
     args.hold(results.writer(out))
     results.check_target(out, overwrite=args.overwrite)  # again, now as the folder's one writer
     res = run(cfg, out, overwrite=args.overwrite, finish=finish, check_convergence=args.check_convergence,
               warnings=warnings)
-    print(f"{cfg['name']}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
+    print(f"{cfg.name}: {_metrics_line(res.metrics)}  (compile {res.meta['compile_seconds']:.2f} s, "
           f"run {res.meta['run_seconds']:.2f} s)")
     conv = res.metrics.get("convergence")
     if conv:
@@ -98,7 +98,8 @@ def cmd_sweep(args) -> int:
         args.hold(results.writer(out))  # before JAX: a second writer is refused at once
     _jax_setup()
     from smojax.engine import distributed
-    from smojax.study.compare import is_comparison, run_compare
+    from smojax.config.compare import is_comparison
+    from smojax.study.compare import run_compare
     from smojax.study.sweep import run_sweep, use_cpu_devices
     from smojax.study.resume import resume_command
     from smojax.report.dispatch import make_report
@@ -123,7 +124,7 @@ def cmd_sweep(args) -> int:
                            extra=_launcher_flags(args) if args.distributed else ())
     try:
         hint = f"Chunks finished so far are kept in {out}/chunks; resume with: {again}"
-        warnings = _admissible(cfg, args.force)
+        cfg, warnings = _admissible(cfg, args.force)
         if is_comparison(cfg):
             run_compare(cfg, out, resume=args.resume, overwrite=args.overwrite, chunk_size=args.chunk_size,
                         dtype=args.dtype, resume_command=again, warnings=warnings)
@@ -212,14 +213,14 @@ def cmd_tune(args) -> int:
     from smojax.study.resume import resume_command
     from smojax.study.tune import tune
 
-    warnings = _admissible(cfg, args.force)
+    cfg, warnings = _admissible(cfg, args.force)
     again = resume_command(out, args.config, args.set, program=program(), force=args.force, command="tune")
     res = tune(cfg, out, overwrite=args.overwrite, finish=_report(args), warnings=warnings, resume=args.resume,
                resume_command=again)
     v = res["runs"][res["best_run"]]["validation"]
-    print(f"{cfg['name']}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
+    print(f"{cfg.name}: validation {res['objective']} objective {v['objective']:.4g} ± {v['objective_sem']:.2g}, "
           f"rms_error {v['rms_error']:.4g}, chatter_tv {v['chatter_tv']:.4g} 1/s  ({res['tune_seconds']:.1f} s)")
-    print(toml_block(res["tuned"], cfg))
+    print(toml_block(res["tuned"], cfg.to_dict()))
     print(_where(args, out))
     return 0
 
@@ -234,10 +235,10 @@ def cmd_worst(args) -> int:
 
     prepare(cfg)  # a bad [worst] table is refused before the design checks
     results.check_target(out, overwrite=args.overwrite)
-    _admissible(cfg, args.force)
+    cfg, _ = _admissible(cfg, args.force)
     res = worst(cfg, out, overwrite=args.overwrite, finish=_report(args))
     w, r = res["worst"], res["random_search"]["worst"]
-    print(f"{cfg['name']}: worst {res['method']} objective {w['objective']:.4g} ({res['simulations']:.0f} simulations), "
+    print(f"{cfg.name}: worst {res['method']} objective {w['objective']:.4g} ({res['simulations']:.0f} simulations), "
           f"random search {r['objective']:.4g} ({res['random_search']['simulations']:.0f}), nominal "
           f"{res['nominal']['objective']:.4g}; at dt/2 the worst case's metrics change by "
           + ", ".join(f"{k} {100 * res['convergence'][k]:.2g} %" for k in res["convergence"]["values"]))
@@ -288,12 +289,14 @@ def _report(args, workers: str | None = None):
     return make_report
 
 
-def _admissible(cfg, force: bool) -> list[str]:
-    """Run the design checks first; refuse an inadmissible design unless --force. Returns the pre-run
-    warnings it printed (meta.json records them)."""
+def _admissible(cfg, force: bool):
+    """Run the design checks first; refuse an inadmissible design unless --force. Returns the config
+    to run (with the gains the design proposes where it leaves them out) and the pre-run warnings it
+    printed (meta.json records them)."""
     from smojax.study.checks import admissibility
 
-    return admissibility(cfg, force=force, stream=sys.stderr).prerun_warnings
+    report = admissibility(cfg, force=force, stream=sys.stderr)
+    return report.config, report.prerun_warnings
 
 
 def _positive_int(text: str) -> int:

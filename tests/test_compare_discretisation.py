@@ -19,7 +19,7 @@ def _cfg(**sweep):
     cfg = load_config(EX61, {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.1, "solver.scheme": "rk4",
                              "solver.dt": 2e-4, "observer.implementation": "sampled",
                              "observer.sample_period": 2e-4, "name": "disc"})
-    return dict(cfg, sweep={"n_per_point": 2, "compare": {KEY: ["euler", "implicit"]},
+    return cfg.replace(sweep={"n_per_point": 2, "compare": {KEY: ["euler", "implicit"]},
                             "variant": {"implicit": {"grid": {"observer.delta3": [0.01, 0.1]}}},
                             "grid": {"observer.sample_period": [2e-4, 1e-3]},
                             "random": {"disturbance.phase[0,1]": {"uniform": [0.0, 6.283185307179586]}},

@@ -19,20 +19,20 @@ def test_set_overrides_dotted_keys():
     cfg = load_config(EX61, ["observer.delta3=0.1", "solver.scheme=\"rk4\"", "solver.dt=1e-4",
                              "noise.kind=uniform", "disturbance.amplitude=[[2.0, 0.5]]",
                              "system.physical.a=0.3"])
-    assert cfg["observer"]["delta3"] == 0.1
-    assert cfg["solver"]["scheme"] == "rk4" and cfg["solver"]["dt"] == 1e-4
-    assert cfg["noise"]["kind"] == "uniform"  # a bare word is read as a string
-    assert cfg["disturbance"]["amplitude"] == [[2.0, 0.5]]
-    assert cfg["system"]["physical"] == {"a": 0.3}
-    assert cfg["observer"]["rho1"] == 10.0  # untouched keys keep the file's value
+    assert cfg.observer.delta3 == 0.1
+    assert cfg.solver.scheme == "rk4" and cfg.solver.dt == 1e-4
+    assert cfg.noise.kind == "uniform"  # a bare word is read as a string
+    assert cfg.disturbance.amplitude == [[2.0, 0.5]]
+    assert cfg.system.physical == {"a": 0.3}
+    assert cfg.observer.rho1 == 10.0  # untouched keys keep the file's value
 
 
 def test_paper_defaults_fill_a_minimal_file(tmp_path):
     f = tmp_path / "mini.toml"
     f.write_text('[system]\nkind = "example_6_2"\n')
     cfg = load_config(f)
-    assert cfg["name"] == "mini"
-    assert cfg["observer"]["rho2"] == 25.0 and cfg["plant"]["x0"] == [-5.0, -8.5, 3.0, 6.0]
+    assert cfg.name == "mini"
+    assert cfg.observer.rho2 == 25.0 and cfg.plant.x0 == [-5.0, -8.5, 3.0, 6.0]
 
 
 @pytest.mark.parametrize("override, message", [

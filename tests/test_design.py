@@ -270,7 +270,7 @@ def test_cli_run_refuses_inadmissible_and_force_overrides(tmp_path, capsys, monk
     reached = []  # the F1 of every run the gate let through
 
     def fake_run(cfg, out, overwrite=False, **kw):
-        reached.append(cfg["observer"]["F1"])
+        reached.append(cfg.observer.F1)
         return types.SimpleNamespace(metrics={}, meta={"compile_seconds": 0.0, "run_seconds": 0.0})
 
     monkeypatch.setattr(smojax.study.run, "run", fake_run)  # the gate is under test, not the simulation

@@ -95,7 +95,7 @@ def test_a_law_state_is_carried_in_the_scan(registered):
     exp = Experiment(cfg)
     params = exp.base_params()
     model = make_model(exp.system, exp.decoupled, exp.system.matrices()["params"], params, scheme="rk4",
-                       fault_kind=cfg["fault"]["kind"], noise_kind="none", metrics=exp.metric_spec, t_final=1.0,
+                       fault_kind=cfg.fault.kind, noise_kind="none", metrics=exp.metric_spec, t_final=1.0,
                        dtype=jnp.float64)
     state = initial_state(model, params, jnp.float64)
     final, out = jax.jit(lambda s: jax.lax.scan(lambda c, k: step(c, k, params, model), s, jnp.arange(1000)))(state)

@@ -153,13 +153,12 @@ def test_semi_implicit_gain_against_forward_mode_through_the_observer_step():
 
 @pytest.mark.parametrize("batching", BATCHINGS.names())
 def test_float32_chunk_program_is_32_bit_throughout(batching):
-    cfg = dict(load_config(EX61, {"solver.t_final": 0.01, "metrics.t_eval": 0.0, "metrics.t_end": 0.01,
-                                  "noise.kind": "uniform", "noise.amplitude": 1e-3}),
-               sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
+    cfg = load_config(EX61, {"solver.t_final": 0.01, "metrics.t_eval": 0.0, "metrics.t_end": 0.01,
+                                  "noise.kind": "uniform", "noise.amplitude": 1e-3}).replace(sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
     exp = Experiment(cfg)
     study = parse_study(cfg, exp.base_params())
     for scheme in ("rk4", "semi_implicit") if batching == "vmap" else ("semi_implicit",):  # (its plant: rk4)
-        exp.cfg["solver"]["scheme"] = scheme
+        exp = Experiment(cfg.with_values({"solver.scheme": scheme}))
         runner = ChunkRunner(exp.simulator(dtype=np.float32), study.sample, exp.base_params(), batch=4,
                              devices=jax.devices()[:1], dtype=np.float32, batching=batching)
         runner.compile()

@@ -15,7 +15,8 @@ from numpy.testing import assert_allclose
 import paper_odes
 from smojax import INJECTIONS, ConfigError, Experiment, load_config
 from smojax.study.checks import check_design
-from smojax.study.compare import COMPARE_KEY, run_compare
+from smojax.config.compare import COMPARE_KEY
+from smojax.study.compare import run_compare
 from smojax.report.dispatch import make_report
 
 EX61 = "experiments/paper/ex61_fault1.toml"
@@ -133,7 +134,7 @@ COMPARE = {
 def _compare_cfg(**sweep):
     cfg = load_config(EX61, {"solver.t_final": 0.3, "metrics.t_eval": 0.1, "metrics.t_end": 0.3, "fault.t0": 0.05,
                              "noise.kind": "uniform", "name": "laws"})
-    return dict(cfg, sweep={**COMPARE, **sweep})
+    return cfg.replace(sweep={**COMPARE, **sweep})
 
 
 def test_laws_are_compared_on_identical_samples(tmp_path):
@@ -196,7 +197,7 @@ def test_proposed_super_twisting_gains_meet_levants_condition(kind, extra):
     st = r.super_twisting
     assert min(st["k1"]) > 0 and min(st["k2"]) > 0 and min(st["C1"], st["C2"]) > 0
     if kind == "sin":  # the estimate from the run, not the floor: 1.5 × aω
-        assert st["C1"] == pytest.approx(1.5 * 10.0 * abs(cfg["fault"]["amplitude"]), rel=1e-3)
+        assert st["C1"] == pytest.approx(1.5 * 10.0 * abs(cfg.fault.amplitude), rel=1e-3)
     for i in (1, 2):
         c = r.check(f"super-twisting gains, w{i} (Levant 1998)")
         assert c.status == "holds", c.detail

@@ -33,9 +33,9 @@ def flat_reference(exp: Experiment, M: int):
     def simulate(params):
         params = dict(params, design=params["design"].astype(jnp.float64), dt=jnp.asarray(params["dt"]))
         model = S.make_model(exp.system, exp.decoupled, exp.system.matrices()["params"], params,
-                             scheme=c["solver"]["scheme"], fault_kind=c["fault"]["kind"], noise_kind=c["noise"]["kind"],
-                             metrics=exp.metric_spec, t_final=c["solver"]["t_final"], dtype=jnp.float64,
-                             discretisation=c["observer"]["discretisation"])
+                             scheme=c.solver.scheme, fault_kind=c.fault.kind, noise_kind=c.noise.kind,
+                             metrics=exp.metric_spec, t_final=c.solver.t_final, dtype=jnp.float64,
+                             discretisation=c.observer.discretisation)
 
         def body(state, k):
             fresh = S.sample_update(model, params, state, k, masked=False)
@@ -52,7 +52,7 @@ def flat_reference(exp: Experiment, M: int):
 
 @pytest.fixture(scope="module")
 def case():
-    cfg = dict(load_config("experiments/paper/ex61_fault1.toml", OVER), sweep={"random": RANDOM})
+    cfg = load_config("experiments/paper/ex61_fault1.toml", OVER).replace(sweep={"random": RANDOM})
     exp = Experiment(cfg)
     assert exp.sample_steps() == 4 and exp.held_noise() and exp.n_steps % 4 == 0
     study = parse_study(cfg, exp.base_params())

@@ -41,7 +41,7 @@ def test_the_tune_block_rounds_to_six_digits_and_keeps_the_untuned_elements():
 
 def test_the_papers_numbers_are_read_from_one_module():
     assert config.PAPER is paper.CONFIG
-    assert config.load(None)["observer"]["rho1"] == paper.CONFIG["example_6_1"]["observer"]["rho1"] == 10.0
+    assert config.load(None).observer.rho1 == paper.CONFIG["example_6_1"]["observer"]["rho1"] == 10.0
     m = examples.EXAMPLE_6_1.matrices()
     assert np.array_equal(m["A"], paper.EXAMPLE_6_1["A"]) and np.array_equal(m["E"], paper.EXAMPLE_6_1["E"])
     r = paper.ROBOT  # mgl/J_l = 0.15·9.8·0.3/2 = 0.2205, the gravity term of (6.11)

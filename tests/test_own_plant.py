@@ -29,7 +29,7 @@ def test_run_plant_returns_metrics_and_a_trace_with_defaults_filled():
     assert len(r.trace) == 100 and {"t", "fault", "fault_hat"} <= set(r.trace.columns)
     assert np.all(np.isfinite(r.trace["fault_hat"]))
     cfg = plant_config(PLANT)
-    assert cfg["plant"]["x0"] == [0.0] * 3 and cfg["name"] == "api_plant"
+    assert cfg.plant.x0 == [0.0] * 3 and cfg.name == "api_plant"
 
 
 def test_run_plant_refuses_an_inadmissible_plant():

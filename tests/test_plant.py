@@ -92,7 +92,7 @@ def test_synthesized_gains_pass_structural_checks_and_reconstruct_a_step(plant_d
     res = run(load_config(cfg_file), plant_dir / "res")
     assert not res.metrics["diverged"] and res.metrics["rms_error"] < 0.05
     saved = load_config(plant_dir / "res" / "config.toml")  # the results folder records the gains
-    assert saved["design"]["synthesized"] and np.shape(saved["observer"]["L1"]) == (2, 1)
+    assert saved.design.synthesized and np.shape(saved.observer.L1) == (2, 1)
     assert _metrics(saved) == res.metrics  # and its config.toml reruns the same design
     assert check_design(saved).admissible  # the recorded gains pass the checks as given gains
 
@@ -118,7 +118,7 @@ def test_physical_sampling_for_any_plant(plant_dir):
 
     cfg = load_config(_config(plant_dir, 'kind = "python"\nmodel = "plant_pendulum.py:pendulum"'))
     exp = Experiment(cfg)
-    cfg["sweep"] = {"random": {"system.physical.c": {"uniform": [0.5, 1.5], "relative": True}}}
+    cfg = cfg.replace(sweep={"random": {"system.physical.c": {"uniform": [0.5, 1.5], "relative": True}}})
     study = parse_study(cfg, exp.base_params())
     table, params = study.table(np.arange(4), exp.base_params())
     factor = table["system.physical.c"]  # relative: the sample's c is the plant's c = 0.1 times it
@@ -126,7 +126,7 @@ def test_physical_sampling_for_any_plant(plant_dir):
     np.testing.assert_allclose(params["physical"]["c"], 0.1 * factor, rtol=1e-15)
     np.testing.assert_array_equal(params["physical"]["g"], [9.81] * 4)  # the others keep the plant's values
     np.testing.assert_array_equal(params["physical"]["l"], [4.0] * 4)
-    cfg["sweep"] = {"random": {"system.physical.mass": {"uniform": [0.5, 1.5]}}}
+    cfg = cfg.replace(sweep={"random": {"system.physical.mass": {"uniform": [0.5, 1.5]}}})
     with pytest.raises(ConfigError, match="unknown physical parameter 'system.physical.mass'.*known: c, g, l"):
         parse_study(cfg, exp.base_params())
 

@@ -127,11 +127,11 @@ def reference(folder):
 
 def test_the_law_declares_its_parameter(folder, capsys):
     cfg = load(folder / "study.toml")
-    assert cfg["observer"]["alpha"] == 2.0  # the declared default, from the plugin file
-    assert cfg["plugins"] == [str(folder / "laws" / "my_law.py")]
+    assert cfg.observer.alpha == 2.0  # the declared default, from the plugin file
+    assert cfg.plugins == [str(folder / "laws" / "my_law.py")]
     import hashlib
 
-    assert cfg["plugins_sha256"] == [hashlib.sha256(PLUGIN.read_bytes()).hexdigest()]
+    assert cfg.plugins_sha256 == [hashlib.sha256(PLUGIN.read_bytes()).hexdigest()]
     with pytest.raises(ConfigError, match=r"'observer.alpha' = 0.5 must be in \[1, 4\]"):
         load(folder / "study.toml", ["observer.alpha=0.5"])
     with pytest.raises(ConfigError, match=r"'observer.k1' = \[0.0, 1.0\] must have every entry > 0"):
@@ -172,8 +172,8 @@ def test_a_registered_law_stays_out_of_other_configs(folder, tmp_path):
                      .replace('plugins = ["laws/my_law.py"]', "").replace('"observer.alpha" = [1.0, 3.0]',
                                                                           '"observer.delta3" = [0.05, 0.1]'))
     cfg = load(other)
-    assert "power_rate" in INJECTIONS and not {"alpha", "k1", "k2"} & set(cfg["observer"])
-    assert load(other, ["observer.injection=power_rate"])["observer"]["alpha"] == 2.0  # its own law: filled
+    assert "power_rate" in INJECTIONS and not {"alpha", "k1", "k2"} & set(cfg.to_dict()["observer"])
+    assert load(other, ["observer.injection=power_rate"]).observer.alpha == 2.0  # its own law: filled
     assert load(other, ["observer.k1=[1.0, 2.0]"])["observer"]["k1"] == [1.0, 2.0]     # given: kept
     out = tmp_path / "old"
     assert main(["sweep", str(other), "--out", str(out), "--no-report"]) == 0
@@ -312,9 +312,9 @@ def test_a_module_plugin_registers_a_fault_kind(tmp_path, monkeypatch):
         cfg = load(None, {"plugins": ["smojax_test_square_fault"], "fault.kind": "test_square"})
         import hashlib
 
-        assert cfg["plugins"] == ["smojax_test_square_fault"]  # a module name stays as written
-        assert cfg["plugins_sha256"] == [hashlib.sha256((tmp_path / "smojax_test_square_fault.py").read_bytes()).hexdigest()]
-        assert cfg["fault"]["kind"] == "test_square"
+        assert cfg.plugins == ["smojax_test_square_fault"]  # a module name stays as written
+        assert cfg.plugins_sha256 == [hashlib.sha256((tmp_path / "smojax_test_square_fault.py").read_bytes()).hexdigest()]
+        assert cfg.fault.kind == "test_square"
     finally:
         FAULTS.unregister("test_square")
         sys.modules.pop("smojax_test_square_fault", None)

@@ -195,10 +195,10 @@ def test_the_batchings_agree_on_example_61(example_61_numpy_and_smojax):
 
 def test_per_sample_dt_equals_single_runs_at_each_dt():
     over = {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.2}
-    cfg = dict(load_config(EX61, over), sweep={"grid": {"solver.dt": [1e-3, 5e-4, 2.5e-4]}})
+    cfg = load_config(EX61, over).replace(sweep={"grid": {"solver.dt": [1e-3, 5e-4, 2.5e-4]}})
     exp = Experiment(cfg)
     study = parse_study(cfg, exp.base_params())
-    n_steps = int(round(1.0 / study.min_dt(cfg["solver"]["dt"])))
+    n_steps = int(round(1.0 / study.min_dt(cfg.solver.dt)))
     sim, base = exp.simulator(n_steps=n_steps), exp.base_params()
     got = jax.jit(jax.vmap(lambda i: sim(study.sample(i, base)[1])[0]))(np.arange(3))
     for i, dt in enumerate((1e-3, 5e-4, 2.5e-4)):
@@ -211,8 +211,7 @@ def test_per_sample_dt_equals_single_runs_at_each_dt():
 
 def test_float32_is_really_used():
     """A float32 chunk (traced with x64 off) gives metrics about 1e-6 relative from float64's, not 0."""
-    cfg = dict(load_config(EX61, {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.2}),
-               sweep={"grid": {"observer.delta3": [0.01, 0.02]}})
+    cfg = load_config(EX61, {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.2}).replace(sweep={"grid": {"observer.delta3": [0.01, 0.02]}})
     exp = Experiment(cfg)
     study = parse_study(cfg, exp.base_params())
     out = {}

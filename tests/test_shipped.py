@@ -11,7 +11,6 @@ batching, scheme, observer implementation) meets the engine.
 """
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 
@@ -44,9 +43,9 @@ def _fewer(spec):
     return spec
 
 
-def tiny(cfg: dict) -> dict:
-    """`cfg` shrunk to a run of seconds, with every section it states kept."""
-    c = copy.deepcopy(cfg)
+def tiny(cfg) -> dict:
+    """`cfg` shrunk to a run of seconds, with every section it states kept (a resolved dict)."""
+    c = cfg.to_dict()
     c["solver"]["t_final"] = T_FINAL
     c["metrics"]["t_eval"] = T_FINAL / 2
     c["metrics"]["t_end"] = None
@@ -110,7 +109,7 @@ def test_shipped_experiment_runs_at_a_tiny_size(path, tmp_path):
     if meta["kind"] == "run":
         m = json.loads((out / "metrics.json").read_text())
         assert not m["diverged"] and m["rms_error"] >= 0
-    assert load(out / "config.toml")["solver"]["t_final"] == T_FINAL  # the folder's config reruns
+    assert load(out / "config.toml").solver.t_final == T_FINAL  # the folder's config reruns
     if meta["kind"] in ("sweep", "compare"):  # the other batching: the same rows to round-off
         other = {"vmap": "soa", "soa": "vmap"}[cfg["solver"]["batching"]]
         again = tmp_path / other

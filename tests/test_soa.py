@@ -70,8 +70,7 @@ def test_a_study_chunk_is_the_same_with_either_batching():
     "soa" (`soa.vmap` of the rewritten step, `smallmat.once`) against "vmap"."""
     over = {"solver.scheme": "semi_implicit", "solver.dt": 1e-3, "solver.t_final": 0.2, "metrics.t_eval": 0.05,
             "metrics.t_end": 0.2, "fault.t0": 0.0, "noise.kind": "uniform", "noise.amplitude": 1e-3}
-    cfg = dict(load_config("experiments/paper/ex61_fault1.toml", over),
-               sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
+    cfg = load_config("experiments/paper/ex61_fault1.toml", over).replace(sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
     exp = Experiment(cfg)
     study = parse_study(cfg, exp.base_params())
     out = {}
@@ -94,8 +93,7 @@ def test_a_study_runs_the_batching_its_config_names():
     from smojax.study.plan import plan
 
     def engine(over):
-        cfg = dict(load_config("experiments/paper/ex61_fault1.toml", over),
-                   sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}, "n_per_point": 4})
+        cfg = load_config("experiments/paper/ex61_fault1.toml", over).replace(sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}, "n_per_point": 4})
         return Engine(plan(cfg))
 
     assert engine({}).runner.batching is soa.BATCHINGS["vmap"]

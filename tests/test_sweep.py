@@ -94,7 +94,7 @@ def test_table_contract(reference):
     # the saved config is valid TOML that loads back to the same study
     again = plan(load(reference.out / "config.toml"))
     assert [d.key for d in again.study.dims] == list(s.columns[2:8])
-    assert again.cfg["sweep"] == json.loads((reference.out / "study.json").read_text())["config"]["sweep"]
+    assert again.cfg.sweep == json.loads((reference.out / "study.json").read_text())["config"]["sweep"]
 
 
 def test_meta_keeps_the_step_count_and_timings(reference):

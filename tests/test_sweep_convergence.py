@@ -58,7 +58,7 @@ def test_verdict_per_grid_point(study):
     assert m["n_converged"] == 1 and m["n_grid_points"] == 2 and m["samples_computed"] == 8
     assert "convergence: 1 of 2 grid points converged" in log and "1 is integrator-limited" in log
     again = plan(load(res.out / "config.toml"))  # the saved config holds the table, options filled in
-    assert again.cfg["sweep"]["convergence"] == {"fraction": 0.5, "tolerance": 0.1, "seed": 3}
+    assert again.cfg.sweep["convergence"] == {"fraction": 0.5, "tolerance": 0.1, "seed": 3}
 
 
 def test_rerun_samples_are_the_studys_samples(study):
@@ -177,14 +177,15 @@ def test_noise_drawn_every_step_is_refused_before_anything_runs(tmp_path):
 
 def test_a_study_without_the_key_is_as_before():
     cfg = _cfg()
-    del cfg["sweep"]["convergence"]
+    cfg = cfg.replace(sweep={k: v for k, v in cfg.sweep.items() if k != "convergence"})
     p = plan(cfg)
-    assert p.convergence is None and "convergence" not in p.cfg["sweep"]
+    assert p.convergence is None and "convergence" not in p.cfg.sweep
 
 
 def test_law_comparison_checks_each_law(tmp_path):
     """Each law's study reruns its own subset; the comparison's summary and report carry the verdicts."""
-    from smojax.study.compare import COMPARE_KEY, run_compare
+    from smojax.config.compare import COMPARE_KEY
+    from smojax.study.compare import run_compare
     from smojax.report.dispatch import make_report
 
     cfg = load(EX61, {**BASE, "solver.dt": 2e-4, "solver.t_final": 0.4, "metrics.t_end": 0.4, "sweep.n_per_point": 2,

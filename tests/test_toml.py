@@ -59,8 +59,7 @@ def test_every_config_smojax_writes_reads_back_as_itself(path, description, name
     unicode, quotes, backslashes) and name, written as a results folder writes it (`store.write_config`:
     plant and plugin files relative to the folder) and loaded again from there, is the same config."""
     cfg = _resolved(path)
-    cfg["description"] = description
-    cfg["name"] = plain_name("n" + name_tail)
+    cfg = cfg.replace(description=description, name=plain_name("n" + name_tail))
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "results" / "x"
         out.mkdir(parents=True)

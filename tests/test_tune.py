@@ -28,14 +28,14 @@ RANDOM = {"disturbance.phase[0,1]": {"uniform": [0.0, 6.283185307179586]}}
 
 def _cfg(tune_table=None, **over):
     cfg = load_config(EX61, {**SHORT, **over})
-    return dict(cfg, tune=TUNE if tune_table is None else tune_table, sweep={"random": RANDOM})
+    return cfg.replace(tune=TUNE if tune_table is None else tune_table, sweep={"random": RANDOM})
 
 
 def test_gradient_matches_central_differences():
     cfg = _cfg({**TUNE, "chatter_limit": 20.0})  # the penalty term enters the gradient too
     exp = Experiment(cfg)
     spec = parse_tune(cfg, exp.base_params())
-    study = parse_study(dict(cfg, sweep={"random": RANDOM, "n_per_point": 8}), exp.base_params())
+    study = parse_study(cfg.replace(sweep={"random": RANDOM, "n_per_point": 8}), exp.base_params())
     obj = Objective(exp, study, spec)
     idx = jnp.arange(4)
     loss = jax.jit(obj._loss)

@@ -1,4 +1,5 @@
-"""Experiment files: TOML → validated nested dict, with `--set a.b=value` overrides.
+"""Experiment files: TOML → a validated, typed `Config` (`smojax.config.spec`), with `--set a.b=value`
+overrides.
 
 Precedence: schema defaults < the built-in system's paper values (`PAPER`) < the TOML file <
 `--set` overrides. Every key is checked against `SCHEMA`; an unknown key names the nearest valid
@@ -24,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from smojax.config import plugins as _plugins
+from smojax.config.spec import Config
 from smojax.model import paper
 from smojax.registry import ConfigError, Param, Registry
 
-__all__ = ["ConfigError", "SCHEMA", "load", "validate", "to_toml"]
+__all__ = ["Config", "ConfigError", "SCHEMA", "load", "validate", "to_toml"]
 
 
 class _Names:
@@ -429,13 +431,13 @@ def set_key(cfg: dict, key: str, value: Any) -> None:
         target[top] = value
 
 
-def validate(raw: dict, base: str | Path | None = None) -> dict:
-    """Fill defaults and check every key; returns a new, fully resolved config dict.
+def validate(raw: Mapping | Config, base: str | Path | None = None) -> Config:
+    """Fill defaults and check every key; returns the fully resolved config as a `Config`.
 
     `base` is the folder a relative `system.model` or `plugins` path is read from (the config
     file's; default the current folder); the resolved config holds the absolute paths and the files'
     SHA-256. The plugins are imported first, so that what they register is known below."""
-    raw = copy.deepcopy(raw)
+    raw = raw.to_dict() if isinstance(raw, Config) else copy.deepcopy(dict(raw))
     base = None if base is None else Path(base)
     plugged = _plugins.resolve(raw.get("plugins"), raw.get("plugins_sha256"), base)
     names: list = []  # registry names, checked last
@@ -479,7 +481,16 @@ def validate(raw: dict, base: str | Path | None = None) -> dict:
         check.registry()[value]  # an unregistered name: ConfigError with the registered names
     _drop_other_laws(out["observer"], defaulted)
     _resolve_model(out["system"], base)
-    return out
+    return as_config(out)
+
+
+TYPED = tuple(s for s in _STATIC if s and s not in FREE)  # the sections a Config holds as objects
+
+
+def as_config(resolved: Mapping) -> Config:
+    """A resolved config dict (what `validate` checked, or a results folder's saved one read back by
+    smojax itself) as a `Config`."""
+    return Config.from_dict(resolved, TYPED, FREE)
 
 
 def without_other_laws(cfg: dict) -> dict:
@@ -571,7 +582,7 @@ def _check_cross(cfg: dict) -> None:
                           f"and inside [0, solver.t_final = {sol['t_final']}]")
 
 
-def load(path: str | Path | None = None, overrides: list[str] | dict | None = None) -> dict:
+def load(path: str | Path | None = None, overrides: list[str] | dict | None = None) -> Config:
     """Read a TOML experiment file, apply overrides ('key=value' strings or a dict), validate."""
     raw: dict = {}
     if path is not None:
@@ -600,8 +611,9 @@ def load(path: str | Path | None = None, overrides: list[str] | dict | None = No
     return validate(raw, base=base)
 
 
-def for_folder(cfg: dict, folder) -> dict:
+def for_folder(cfg: Mapping | Config, folder) -> dict:
     """`cfg` as written into `folder`/config.toml: plant and plugin file paths relative to that folder."""
+    cfg = cfg.to_dict() if isinstance(cfg, Config) else cfg
     s = cfg.get("system") or {}
     if not s.get("model") and not cfg.get("plugins"):
         return cfg
@@ -630,9 +642,10 @@ def _toml_key(k) -> str:
     return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_str(k)
 
 
-def to_toml(cfg: dict) -> str:
+def to_toml(cfg: Mapping | Config) -> str:
     """Write a resolved config back as TOML (None values are left out); `tomllib` reads it back as
     the same dict."""
+    cfg = cfg.to_dict() if isinstance(cfg, Config) else cfg
     def fmt(v):
         if isinstance(v, bool):
             return "true" if v else "false"

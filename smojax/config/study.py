@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.config import SCHEMA, ConfigError, rule_text
+from smojax.config import SCHEMA, Config, ConfigError, rule_text
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, sample_key
 
@@ -308,7 +308,7 @@ def _static_reason(base: str) -> str | None:
     return None
 
 
-def _resolve_key(key: str, cfg: dict, base: dict) -> tuple[tuple, tuple | None, np.ndarray]:
+def _resolve_key(key: str, cfg: Config, base: dict) -> tuple[tuple, tuple | None, np.ndarray]:
     """Dotted key (optionally with [i,j]) → (params path, element index, nominal leaf value)."""
     m = _ELEMENT.match(key)
     name, index = (m["base"], tuple(int(i) for i in m["idx"].split(","))) if m else (key, None)
@@ -319,12 +319,12 @@ def _resolve_key(key: str, cfg: dict, base: dict) -> tuple[tuple, tuple | None, 
         phys = name.split(".", 2)[2]
         known = sorted(base["physical"])
         if not known:
-            raise ConfigError(f"sweep: '{key}': system.kind = '{cfg['system']['kind']}' has no physical "
+            raise ConfigError(f"sweep: '{key}': system.kind = '{cfg.system.kind}' has no physical "
                               "parameters to perturb")
         if phys not in base["physical"]:
             near = difflib.get_close_matches(phys, known, n=1)
             hint = f"; did you mean 'system.physical.{near[0]}'?" if near else ""
-            raise ConfigError(f"sweep: unknown physical parameter '{name}' for {cfg['system']['kind']}"
+            raise ConfigError(f"sweep: unknown physical parameter '{name}' for {cfg.system.kind}"
                               f"{hint} (known: {', '.join(known)})")
         path = ("physical", phys)
     elif name in PARAM_PATHS:
@@ -356,7 +356,7 @@ def _number_list(key, what, v, n=None):
     return tuple(float(x) for x in v)
 
 
-def _parse_dim(key: str, spec, section: str, cfg: dict, base: dict) -> Dim:
+def _parse_dim(key: str, spec, section: str, cfg: Config, base: dict) -> Dim:
     path, index, nominal = _resolve_key(key, cfg, base)  # an unknown or static key is the first error
     if isinstance(spec, list):
         spec = {"values": spec}
@@ -405,7 +405,7 @@ def _parse_dim(key: str, spec, section: str, cfg: dict, base: dict) -> Dim:
     return dim
 
 
-def _check_range(d: Dim, cfg: dict) -> None:
+def _check_range(d: Dim, cfg: Config) -> None:
     """A dimension must keep its key inside the config's own rule (> 0, ≥ 0) for every sample."""
     name = _ELEMENT.match(d.key)["base"] if _ELEMENT.match(d.key) else d.key
     section, _, k = name.partition(".")
@@ -419,16 +419,17 @@ def _check_range(d: Dim, cfg: dict) -> None:
             raise ConfigError(f"sweep: '{d.key}' must stay {what}, which a normal distribution cannot "
                               "promise; use uniform or log_uniform (relative = true for a ± percentage)")
         raise ConfigError(f"sweep: '{d.key}' = {d.spec()} reaches {lo:g}; '{name}' must be {what}")
-    if name == "solver.dt" and hi >= cfg["solver"]["t_final"]:
-        raise ConfigError(f"sweep: '{d.key}' reaches dt = {hi:g} ≥ solver.t_final = {cfg['solver']['t_final']}")
-    if name.startswith("noise.") and cfg["noise"]["kind"] == "none":
+    if name == "solver.dt" and hi >= cfg.solver.t_final:
+        raise ConfigError(f"sweep: '{d.key}' reaches dt = {hi:g} ≥ solver.t_final = {cfg.solver.t_final}")
+    if name.startswith("noise.") and cfg.noise.kind == "none":
         raise ConfigError(f"sweep: '{d.key}' varies the noise but noise.kind = 'none'; set noise.kind to "
                           "'uniform' or 'gaussian'")
 
 
-def parse_study(cfg: dict, base: dict) -> Study:
-    """Validate cfg["sweep"] against the experiment's params (`base` = Experiment.base_params())."""
-    sw = cfg.get("sweep")
+def parse_study(cfg: Config, base: dict, sweep: Mapping | None = None) -> Study:
+    """Validate the [sweep] table (`sweep`, default the config's) against the experiment's params
+    (`base` = Experiment.base_params())."""
+    sw = cfg.sweep if sweep is None else sweep
     if not sw:
         raise ConfigError("no [sweep] section: add [sweep.grid] and/or [sweep.random] dimensions "
                           "(see smojax/config/study.py), or use `smojax run` for a single scenario")
@@ -463,7 +464,7 @@ def parse_study(cfg: dict, base: dict) -> Study:
         idx = [d.index for d in ds]
         if len(set(idx)) < len(idx):
             raise ConfigError(f"sweep: {', '.join(repr(k) for k in keys)} set the same element twice")
-    study = Study(grid=grid, random=rand, n_per_point=n, seed=cfg["seed"], scenarios=sw.get("scenarios"))
+    study = Study(grid=grid, random=rand, n_per_point=n, seed=cfg.seed, scenarios=sw.get("scenarios"))
     sc = study.scenarios
     if sc is not None and (isinstance(sc, bool) or not isinstance(sc, int) or sc < 1 or study.n_samples % sc):
         raise ConfigError(f"'sweep.scenarios' = {sc!r} must be a positive integer that divides the study's "

@@ -38,7 +38,7 @@ from statistics import NormalDist
 import jax.numpy as jnp
 import numpy as np
 
-from smojax.config import ConfigError
+from smojax.config import Config, ConfigError
 from smojax.config.experiment import PARAM_PATHS
 from smojax.config.study import _ELEMENT, Dim, parse_study
 from smojax.config.tune import flat_params, no_gradient
@@ -180,20 +180,20 @@ def box_of(d: Dim, quantile: float) -> Box:
                choices=choices)
 
 
-def parse_worst(cfg: dict, base: dict) -> WorstSpec:
+def parse_worst(cfg: Config, base: dict) -> WorstSpec:
     """Validate the [worst] table and its uncertainty set ([sweep.random]) against the experiment's
     params (`Experiment.base_params()`)."""
-    t = cfg.get("worst")
+    t = cfg.worst
     if not isinstance(t, dict) or not t:
         raise ConfigError("no [worst] section: add [worst] with metric, budget, starts, seed "
                           "(see smojax/config/worst.py), and the uncertainty as [sweep.random] distributions")
     check_keys(t, WORST_KEYS, "worst")
-    random = ((cfg.get("sweep") or {}).get("random")) or {}
+    random = ((cfg.sweep or {}).get("random")) or {}
     if not random:
         raise ConfigError("worst: the uncertainty set is the support of [sweep.random], which is empty; add e.g. "
                           "\"disturbance.phase[0,0]\" = { uniform = [0.0, 6.283185307179586] }")
     try:
-        dims = parse_study(dict(cfg, sweep={"random": random}), base).random
+        dims = parse_study(cfg, base, sweep={"random": random}).random
     except ConfigError as exc:
         raise ConfigError(f"worst: {exc}; the search moves only keys that vary per sample") from None
     quantile = t.get("quantile", 0.99)
@@ -210,14 +210,13 @@ def parse_worst(cfg: dict, base: dict) -> WorstSpec:
                               f"{', '.join(d.key for d in dims)})")
         dims = tuple(d for d in dims if d.key in keys)
     boxes = tuple(box_of(d, float(quantile)) for d in dims)
-    tuned = flat_params(((cfg.get("tune") or {}).get("params")) or {})
+    tuned = flat_params(((cfg.tune or {}).get("params")) or {})
     for k in tuned:
         for b in boxes:
             if _overlaps(_target(k), (b.dim.path, b.dim.index)):
                 raise ConfigError(f"worst: '{b.key}' is searched and '{k}' is tuned ([tune.params]): a key is either "
                                   "the designer's or the uncertainty's; remove it from one of them")
-    noise = cfg["noise"]
-    if noise["kind"] != "none" and noise["sample_period"] <= 0:
+    if cfg.noise.kind != "none" and cfg.noise.sample_period <= 0:
         raise ConfigError("worst: the worst case is checked at dt/2, but noise.sample_period = 0 draws a new value "
                           "every step (another signal at dt/2); set noise.sample_period (the sensor's period)")
     starts = _int("starts", t.get("starts", 64), 1)
@@ -237,7 +236,7 @@ def parse_worst(cfg: dict, base: dict) -> WorstSpec:
         raise ConfigError(f"'worst.method' = \"gradient\": {smooth}; use method = \"cma\" (derivative-free)")
     if method == "auto":
         method = "gradient" if smooth is None else "cma"
-    seed = _int("seed", t.get("seed", cfg.get("seed", 0)), 0)
+    seed = _int("seed", t.get("seed", cfg.seed), 0)
     return WorstSpec(weights=_weights(t.get("metric", "max_error")), budget=budget, starts=starts, seed=seed,
                      restarts=restarts, learning_rate=_positive("learning_rate", t.get("learning_rate", 0.05)),
                      screen=_share(t.get("screen", 0.25)),

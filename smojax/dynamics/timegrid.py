@@ -30,8 +30,9 @@ class StepGrid:
     name: str
     summary: str
 
-    def build(self, cfg: dict) -> "StepGrid":
-        """This grid for the config (a graded grid computes its steps); errors are ConfigErrors."""
+    def build(self, cfg) -> "StepGrid":
+        """This grid for the validated config (`smojax.config.Config`; a graded grid computes its
+        steps); errors are ConfigErrors."""
         return self
 
     def n_steps(self, t_final: float, dt: float) -> int:
@@ -70,12 +71,12 @@ class Graded(StepGrid):
     period: float = 0.0
     widths: tuple = ()
 
-    def build(self, cfg: dict) -> "Graded":
-        Ts, dt, n = cfg["noise"]["sample_period"], cfg["solver"]["dt"], cfg["solver"]["graded_steps"]
+    def build(self, cfg) -> "Graded":
+        Ts, dt, n = cfg.noise.sample_period, cfg.solver.dt, cfg.solver.graded_steps
         if Ts <= 0:
             raise ConfigError("solver.grid = 'graded' grades the steps inside each sensor sample: set "
                               "noise.sample_period > 0 (the sensor's period)")
-        if cfg["observer"]["implementation"] != "continuous":
+        if cfg.observer.implementation != "continuous":
             raise ConfigError("solver.grid = 'graded' is for the continuous observer; a sampled observer "
                               "steps the plant on the uniform grid of solver.dt")
         return dataclasses.replace(self, period=Ts, widths=tuple(graded_widths(Ts, dt, n)))

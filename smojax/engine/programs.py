@@ -38,6 +38,8 @@ from typing import Callable
 import jax
 import numpy as np
 
+from smojax.config.spec import Config
+
 VERSIONED = ("jax", "jaxlib", "numpy", "ml_dtypes", "optax")  # the libraries whose code is traced
 
 
@@ -48,7 +50,10 @@ def folder() -> Path | None:
 
 
 def _canonical(obj):
-    """The key as JSON: arrays as nested lists, numbers exact (repr of a float round-trips)."""
+    """The key as JSON: arrays as nested lists, numbers exact (repr of a float round-trips), a
+    `Config` as its resolved dict."""
+    if isinstance(obj, Config):
+        return _canonical(obj.to_dict())
     if isinstance(obj, dict):
         return {str(k): _canonical(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
     if isinstance(obj, (list, tuple)):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smojax.config import for_folder, to_toml
+from smojax.config import Config, for_folder, to_toml
 
 
 class ResultsExistError(FileExistsError):
@@ -444,7 +444,9 @@ def _atomic(path: Path, write, record: bool = True) -> None:
 
 def jsonable(o):
     """NumPy scalars and arrays as plain JSON values; NaN/inf as null; a complex number as
-    [re, im] unless it is real."""
+    [re, im] unless it is real; a `Config` as its resolved dict."""
+    if isinstance(o, Config):
+        return jsonable(o.to_dict())
     if isinstance(o, dict):
         return {str(k): jsonable(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
@@ -488,7 +490,7 @@ def write_parquet(path: Path, df) -> None:
     _atomic(Path(path), lambda tmp: df.to_parquet(tmp, index=False))
 
 
-def write_config(out: Path, cfg: dict) -> None:
+def write_config(out: Path, cfg: Config) -> None:
     """config.toml; a plant file is named relative to `out` (`config.for_folder`), so that
     `smojax run out/config.toml` runs the same file wherever the repository is."""
     write_text(out / "config.toml", to_toml(for_folder(cfg, out)))
@@ -525,7 +527,7 @@ class CompileClock:
         return False
 
 
-def meta(cfg: dict, dtype: str, **timing) -> dict:
+def meta(cfg: Config, dtype: str, **timing) -> dict:
     """Versions, devices, dtype, seed and timings of a run or study (`TIMING_KEYS` among them: the
     time steps of one simulation, compile and run seconds)."""
     import jax
@@ -538,15 +540,15 @@ def meta(cfg: dict, dtype: str, **timing) -> dict:
         smojax=__version__, jax=jax.__version__, numpy=np.__version__, scipy=scipy.__version__,
         pandas=pandas.__version__, python=platform.python_version(), platform=platform.platform(),
         backend=jax.default_backend(), devices=[str(d) for d in jax.devices()],
-        dtype=dtype, seed=cfg.get("seed"), name=cfg.get("name"), plant=plant_record(cfg), **timing)
+        dtype=dtype, seed=cfg.seed, name=cfg.name, plant=plant_record(cfg), **timing)
 
 
-def plant_record(cfg: dict) -> dict | None:
+def plant_record(cfg: Config) -> dict | None:
     """The plant's name, docstring, states, outputs, parameters, model reference and file hash."""
     from smojax.model.plants import describe
 
     try:
-        return describe(cfg)
+        return describe(cfg.system)
     except Exception:  # noqa: BLE001  (meta.json is written after the plant was built; never fail here)
         return None
 

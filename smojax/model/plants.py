@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -31,28 +31,28 @@ PLANTS = Registry("system.kind")
 @dataclass(frozen=True)
 class PlantKind:
     name: str
-    make: Callable[[dict], Plant]  # the [system] table -> Plant
+    make: Callable[[Any], Plant]  # the validated [system] section (config.spec) -> Plant
     description: str
 
 
 def _builtin(plant: Plant):
-    return lambda s: plant.with_params(**s["physical"])
+    return lambda s: plant.with_params(**s.physical)
 
 
-def _custom(s: dict) -> Plant:
-    if s["physical"]:
+def _custom(s) -> Plant:
+    if s.physical:
         raise ConfigError(f"system.physical: a custom linear plant has no physical parameters (got "
-                          f"{sorted(s['physical'])}); use system.kind = 'python' for a plant with parameters")
-    return linear_system(*(np.asarray(s[k]) for k in "ABCDE"), name="custom")
+                          f"{sorted(s.physical)}); use system.kind = 'python' for a plant with parameters")
+    return linear_system(*(np.asarray(getattr(s, k)) for k in "ABCDE"), name="custom")
 
 
-def _python(s: dict) -> Plant:
-    ref = s.get("model")
+def _python(s) -> Plant:
+    ref = s.model
     if not ref:
         raise ConfigError("system.kind = 'python' needs system.model = \"path/to/plant.py:attr\" (relative to "
                           "the config file) or \"package.module:attr\"")
     plant = load_model(ref)
-    return plant.with_params(**s["physical"]).check()
+    return plant.with_params(**s.physical).check()
 
 
 PLANTS.register(PlantKind("example_6_1", _builtin(EXAMPLE_6_1), EXAMPLE_6_1.doc))
@@ -66,7 +66,7 @@ def register_plant(plant: Plant, name: str | None = None, replace: bool = False)
     study a Plant, as `system.kind = "python"` is the file way. Its parameters stay overridable
     with `system.physical` and can be sampled as `system.physical.<name>`."""
     plant.check()
-    PLANTS.register(PlantKind(name or plant.name, lambda s: plant.with_params(**s["physical"]),
+    PLANTS.register(PlantKind(name or plant.name, lambda s: plant.with_params(**s.physical),
                               plant.doc or f"the plant {plant.name!r} (registered from Python)"),
                     replace=replace)
     return plant
@@ -134,16 +134,15 @@ def _import(target: str, ref: str):
     return import_source(target, f"system.model = {ref!r}", "plant", error=PlantError)
 
 
-def describe(cfg: dict) -> dict:
-    """The plant of a resolved config, in words (for meta.json and the report): name, doc, states,
-    outputs, parameters and, for a python model, its reference and file hash."""
-    s = cfg["system"]
-    plant = PLANTS[s["kind"]].make(s)
+def describe(s) -> dict:
+    """The plant of a validated [system] section, in words (for meta.json and the report): name, doc,
+    states, outputs, parameters and, for a python model, its reference and file hash."""
+    plant = PLANTS[s.kind].make(s)
     out = plant.describe()
     if out.get("source") and Path(out["source"]).is_absolute():
         out["source"] = os.path.relpath(out["source"])
-    if s.get("model"):  # named from the current folder (the repository root for the shipped studies)
-        target, attr = split_ref(s["model"])
+    if s.model:  # named from the current folder (the repository root for the shipped studies)
+        target, attr = split_ref(s.model)
         shown = os.path.relpath(target) if is_file_target(target) and Path(target).is_absolute() else target
-        out.update(model=f"{shown}:{attr}", model_sha256=s.get("model_sha256"))
+        out.update(model=f"{shown}:{attr}", model_sha256=s.model_sha256)
     return out

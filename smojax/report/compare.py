@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from smojax.study.analysis import default_chatter_limit, fmt  # noqa: E402
-from smojax.study.compare import COMPARABLE, compared_key  # noqa: E402
+from smojax.config.compare import COMPARABLE, compared_key  # noqa: E402
 from smojax.study.convergence import CHECKED, implementation, verdict  # noqa: E402
 from smojax.report.plots import save_png  # noqa: E402
 from smojax.report.doc import Doc  # noqa: E402

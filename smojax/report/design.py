@@ -163,7 +163,7 @@ def _check_design_target(path: Path) -> None:
     results.check_writable(path.parent)
 
 
-def design_command(cfg: dict, config: str | Path | None, out: str | Path | None = None, stream=None) -> int:
+def design_command(cfg, config: str | Path | None, out: str | Path | None = None, stream=None) -> int:
     """`smojax design CONFIG [--out PATH]`: print the report of `cfg` (loaded from the file `config`)
     to `stream` (default sys.stdout), and write its JSON to `out` (a .json path, or a folder that gets design.json), by
     default to <config stem>.design.json beside the config (one per experiment file, so that files in

@@ -35,7 +35,8 @@ import functools
 import json
 import math
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,7 @@ from smojax.model import synthesis
 from smojax.model.decoupling import (E1_NONZERO, OBS_1, REL_DEGREE, ZEROS_1, Decoupled, FamilyError,
                                      check_assumption_2_1)
 from smojax.model.sensor_sets import sensor_sets
+from smojax.config import Config
 from smojax.config.experiment import Experiment
 from smojax.dynamics.observer import Design
 from smojax.engine.store import jsonable
@@ -107,6 +109,7 @@ class DesignReport:
     sensors: list = field(default_factory=list)   # output sets tried where no decoupling works (`sensor_sets`)
     super_twisting: dict = field(default_factory=dict)  # proposed k1, k2 where the config leaves them out
     step_warning: str | None = None  # the step-size / noise warning of the run (`Experiment.warning`)
+    config: Any = None  # the checked Config with what the design filled in (synthesized gains, proposed k1, k2)
 
     @property
     def failures(self) -> list:
@@ -136,7 +139,7 @@ class DesignReport:
         raise KeyError(f"no check named {name!r}; known: {[c.name for c in self.checks]}")
 
     def to_dict(self) -> dict:
-        d = {k: jsonable(v) for k, v in asdict(self).items()}
+        d = {k: jsonable(v) for k, v in asdict(replace(self, config=None)).items() if k != "config"}
         d["admissible"] = self.admissible
         d["failures"] = [c.name for c in self.failures]
         d["warnings"] = [c.name for c in self.warnings]
@@ -801,17 +804,12 @@ def _fault_trace(exp: Experiment):
     """t, f_a(t) of a nominal run of the config, every step recorded. f_a does not depend on the
     observer, so the run uses the smooth law (4.4) and the gains synthesized for the config: it needs no
     super-twisting gains (which this trace serves to propose)."""
-    import copy
-
     import jax
 
-    cfg = copy.deepcopy(exp.cfg)
-    o = cfg["observer"]
-    for k, v in (exp.proposal.gains.items() if exp.proposal is not None else ()):
-        if o[k] is None:
-            o[k] = np.asarray(v).tolist()
-    o["injection"] = "smooth"
-    run = Experiment(cfg)
+    o = exp.cfg.observer
+    gains = {k: np.asarray(v).tolist() for k, v in (exp.proposal.gains.items() if exp.proposal is not None else ())
+             if getattr(o, k) is None}
+    run = Experiment(exp.cfg.with_observer(injection="smooth", **gains))
     with float64():
         _, tr = jax.jit(run.simulator(record_every=1))(run.base_params())
     return np.asarray(tr["t"]), np.asarray(tr["fault"])
@@ -829,14 +827,14 @@ def track_rates(exp: Experiment, match: Matching, c1: float | None = None, c2: f
     if c1 is None:
         t, f = _fault_trace(exp)
         rate = np.abs(np.diff(f)) / np.diff(t)
-        after = t[1:] > exp.cfg["fault"]["t0"] + 2 * exp.cfg["solver"]["dt"]
+        after = t[1:] > exp.cfg.fault.t0 + 2 * exp.cfg.solver.dt
         c1 = margin * (float(np.max(rate[after])) if after.any() else 0.0)
         how.append("C₁ = " + ("" if margin == 1 else f"{margin:g} × ") + "max |Δf_a/dt| of a nominal run (an estimate)")
         if c1 < floors[0]:
             c1 = floors[0]
             how.append("raised to γ₂·|Re λ| of the slowest pole of A01 (a jump tracked over the observer's time constant)")
     if c2 is None:
-        freq = np.abs(np.atleast_2d(np.asarray(exp.cfg["disturbance"]["frequency"], float)))
+        freq = np.abs(np.atleast_2d(np.asarray(exp.cfg.disturbance.frequency, float)))
         c2 = c1 + (float(np.sum(np.abs(match.c) * freq[0])) if match.holds and match.c.size else math.inf)
         how.append("C₂ = C₁ + Σ|cₖ|ωₖ of the matched disturbance")
         if c2 < floors[1]:
@@ -912,33 +910,37 @@ def stability_checks(design: Design, dec: Decoupled, scheme: str, dt: float) -> 
 # ----------------------------------------------------------------------------- from a config
 
 
-def _propose_st(exp: Experiment, dec: Decoupled, dz: dict) -> dict:
+def _propose_st(exp: Experiment, dec: Decoupled, dz) -> dict:
     """Super-twisting gains for a config that leaves k1 or k2 out (`propose_super_twisting`): m_i
     and the poles of A0i from the config's (or the synthesized) L_i, F_i, C_i from [design]
     track_rate1/2 or estimated (`track_rates`), never below the floors of `rate_floors`."""
-    o = dict(exp.cfg["observer"])
-    for k, v in (exp.proposal.gains.items() if exp.proposal is not None else ()):
-        if o[k] is None:
-            o[k] = v
-    L1, L2, F1, F2 = (_2d(o[k]) for k in ("L1", "L2", "F1", "F2"))
+    gains = exp.proposal.gains if exp.proposal is not None else {}
+    L1, L2, F1, F2 = (_2d(getattr(exp.cfg.observer, k) if getattr(exp.cfg.observer, k) is not None else gains[k])
+                      for k in ("L1", "L2", "F1", "F2"))
     m = (float((F1 @ dec.C11 @ dec.E1).squeeze()), float((F2 @ dec.C22 @ dec.E2).squeeze()))
-    fault = exp.cfg["fault"]
-    g2, _ = FAULTS[fault["kind"]].bound({k: fault.get(k, v) for k, v in FAULT_DEFAULTS.items()},
-                                        exp.cfg["solver"]["t_final"])
+    fault = exp.cfg.fault
+    g2, _ = FAULTS[fault.kind].bound(_fault_params(fault), exp.cfg.solver.t_final)
     floors = rate_floors(float(g2), dec.A11 - L1 @ dec.C11, dec.A22 - L2 @ dec.C22)
-    match = disturbance_matching(dec, exp.cfg["disturbance"]["amplitude"])
-    rates = track_rates(exp, match, dz.get("track_rate1"), dz.get("track_rate2"), floors, RATE_MARGIN)
+    match = disturbance_matching(dec, exp.cfg.disturbance.amplitude)
+    rates = track_rates(exp, match, dz.track_rate1, dz.track_rate2, floors, RATE_MARGIN)
     return propose_super_twisting(m, rates)
 
 
-def check_design(cfg: dict) -> DesignReport:
-    """Check the design of a validated config against Sections 2–4 (see the module docstring)."""
+def _fault_params(fault) -> dict:
+    """The fault's numbers of a validated [fault] section, every kind's (`signals.FAULT_DEFAULTS`)."""
+    return {k: getattr(fault, k, v) for k, v in FAULT_DEFAULTS.items()}
+
+
+def check_design(cfg: Config) -> DesignReport:
+    """Check the design of a validated config against Sections 2–4 (see the module docstring).
+    `report.config` is the config with what the design fills in (synthesized L, F; proposed k1, k2):
+    the one to run."""
     exp = Experiment(cfg)
     system = exp.system
-    dz = cfg.get("design") or {}
+    dz = cfg.design
     checks: list[Check] = []
-    report = DesignReport(name=cfg.get("name", ""), system=system.name, decoupling={}, gains={},
-                          certificates={}, bounds={}, mu={}, stability={}, checks=checks)
+    report = DesignReport(name=cfg.name, system=system.name, decoupling={}, gains={},
+                          certificates={}, bounds={}, mu={}, stability={}, checks=checks, config=cfg)
 
     checks += section_2_checks(system)
     if any(c.status == FAILS for c in checks if c.name in ("Section 2: n > p > q", "Assumption 2.1")):
@@ -949,7 +951,7 @@ def check_design(cfg: dict) -> DesignReport:
     if family.member is None:
         d = system.describe()
         report.sensors = [x.as_dict() for x in sensor_sets(system.matrices(), d["states"], d["outputs"],
-                                                            dz.get("candidate_outputs"), cfg["disturbance"]["amplitude"])]
+                                                            dz.candidate_outputs, cfg.disturbance.amplitude)]
     try:
         dec = exp.decoupled
     except AssumptionError as exc:
@@ -980,34 +982,34 @@ def check_design(cfg: dict) -> DesignReport:
         report.proposal = dict(how=prop.how, gains=prop.gains, poles1=_eigs(np.diag(prop.poles[0])),
                                poles2=_eigs(np.diag(prop.poles[1])))
     else:
-        rec = dz.get("synthesized")
+        rec = dz.synthesized
         checks.append(Check(SYNTHESIS, NOT_CHECKED, True,
                             f"the config gives L1, F1, L2, F2, synthesized by smojax earlier: {rec}" if rec
                             else "the config gives L1, F1, L2, F2"))
 
-    law = INJECTIONS[cfg["observer"]["injection"]]
-    if {"k1", "k2"} <= set(law.requires) and any(cfg["observer"][k] is None for k in ("k1", "k2")):
+    law = INJECTIONS[cfg.observer.injection]
+    if {"k1", "k2"} <= set(law.requires) and any(getattr(cfg.observer, k) is None for k in ("k1", "k2")):
         report.super_twisting = _propose_st(exp, dec, dz)
-        for k in ("k1", "k2"):
-            if cfg["observer"][k] is None:
-                cfg["observer"][k] = report.super_twisting[k]
+        exp.cfg = exp.cfg.with_observer(**{k: report.super_twisting[k] for k in ("k1", "k2")
+                                           if getattr(cfg.observer, k) is None})  # before the design is built
     design = exp.design
-    report.gains = gain_table(design, dec, dz.get("poles1"), dz.get("poles2"))
+    report.config = exp.cfg
+    report.gains = gain_table(design, dec, dz.poles1, dz.poles2)
     checks += observer_gain_checks(design, dec)
 
-    sol, fault = cfg["solver"], cfg["fault"]
-    fault_params = {k: fault.get(k, v) for k, v in FAULT_DEFAULTS.items()}
-    g2, g2_how = FAULTS[fault["kind"]].bound(fault_params, sol["t_final"])
-    match = disturbance_matching(dec, cfg["disturbance"]["amplitude"])
-    lip = lipschitz_bounds(system, dec, dz.get("gamma3"), dz.get("gamma4"),
-                           LipschitzBox(box=dz.get("box") or 10.0, seed=cfg.get("seed", 0), t_final=sol["t_final"]))
+    sol, fault = cfg.solver, cfg.fault
+    fault_params = _fault_params(fault)
+    g2, g2_how = FAULTS[fault.kind].bound(fault_params, sol.t_final)
+    match = disturbance_matching(dec, cfg.disturbance.amplitude)
+    lip = lipschitz_bounds(system, dec, dz.gamma3, dz.gamma4,
+                           LipschitzBox(box=dz.box or 10.0, seed=cfg.seed, t_final=sol.t_final))
     bounds = Bounds(gamma1=match.gamma1, gamma2=float(g2), gamma3=lip.gamma3, gamma4=lip.gamma4,
                     gamma2_how=g2_how, gamma34_how=lip.how, box=lip.where.box)
     report.bounds = bounds.as_dict()
     checks += lipschitz_checks(lip)
 
     prop = exp.proposal
-    certs = lyapunov_certificates(design, dec, bounds.gamma3, bounds.gamma4, dz.get("Q1"), dz.get("Q2"),
+    certs = lyapunov_certificates(design, dec, bounds.gamma3, bounds.gamma4, dz.Q1, dz.Q2,
                                   known=prop.certificates if prop is not None else (None, None))
     report.certificates = certificate_table(certs)
     checks += lyapunov_checks(certs)
@@ -1015,24 +1017,23 @@ def check_design(cfg: dict) -> DesignReport:
 
     report.mu = lemma_4_7_values(dec, certs, bounds) or {}
     checks += lemma_4_7_checks(dec, certs, bounds)
-    checks += switching_gain_checks(design, bounds, match, fault["kind"], fault_params)
-    margins = ReachingMargins(delta1=dz.get("delta1") or 0.0, delta2=dz.get("delta2") or 0.0,
-                              eta1=dz.get("eta1") or 0.0)
+    checks += switching_gain_checks(design, bounds, match, fault.kind, fault_params)
+    margins = ReachingMargins(delta1=dz.delta1 or 0.0, delta2=dz.delta2 or 0.0, eta1=dz.eta1 or 0.0)
     report.mu.update(reaching_values(design, dec, bounds, margins))
     checks += reaching_checks(design, dec, bounds, margins)
 
     if {"k1", "k2"} <= set(design.law.requires):
         st = report.super_twisting
         rates = (TrackRates(c1=st["C1"], c2=st["C2"], how=st["how"]) if st else
-                 track_rates(exp, match, dz.get("track_rate1"), dz.get("track_rate2")))
+                 track_rates(exp, match, dz.track_rate1, dz.track_rate2))
         checks += super_twisting_checks(design, dec, rates)
-    report.stability = stability_table(design, dec, sol["scheme"], sol["dt"])
-    checks += stability_checks(design, dec, sol["scheme"], sol["dt"])
+    report.stability = stability_table(design, dec, sol.scheme, sol.dt)
+    checks += stability_checks(design, dec, sol.scheme, sol.dt)
     report.step_warning = exp.warning()
     return report
 
 
-def admissibility(cfg: dict, force: bool = False, stream=sys.stderr) -> DesignReport:
+def admissibility(cfg: Config, force: bool = False, stream=sys.stderr) -> DesignReport:
     """Refuse an inadmissible design before `smojax run`/`sweep` (see the module docstring).
 
     Raises AssumptionError listing the failing checks, unless force: then it warns and returns.

@@ -21,7 +21,7 @@ class Engine:
         varied = {d.path for d in p.study.dims}
         sim = p.exp.simulator(n_steps=p.n_steps, dtype=jdt, max_delay=p.max_delay, varied=varied)
         self.runner = ChunkRunner(sim, p.study.sample, p.exp.base_params(), batch=p.chunk_size,
-                                  devices=devices, dtype=np.dtype(p.dtype), batching=p.cfg["solver"]["batching"],
+                                  devices=devices, dtype=np.dtype(p.dtype), batching=p.cfg.solver.batching,
                                   key=dict(cfg=p.cfg, n_steps=p.n_steps, dtype=p.dtype, max_delay=p.max_delay,
                                            varied=sorted(map(str, varied))))
 

@@ -9,52 +9,52 @@ resolved only to the step, so it moves by dt by construction) and so is fault_tv
 Noise drawn anew every step (noise.sample_period = 0) is a different signal at each dt, so the
 check needs the noise held over a sensor period (it is then the same draws at every dt).
 
-A study's `[sweep] convergence` table (`parse` → `Spec`) chooses which of its samples are rerun
-(`subset`); `sweep_convergence` reruns them.
+A study's `[sweep] convergence` table (`smojax.config.convergence.parse` → `ConvergenceSpec`)
+chooses which of its samples are rerun (`subset`); `sweep_convergence` reruns them.
 """
 from __future__ import annotations
 
-import copy
 import math
-from dataclasses import dataclass
 
 import jax
 import numpy as np
 
-from smojax.config import SCHEMA, ConfigError
+from smojax.config import SCHEMA, Config, ConfigError
+from smojax.config.convergence import TOLERANCE, ConvergenceSpec
 from smojax.numerics import float64
-from smojax.registry import check_keys
 from smojax.config.experiment import Experiment
 from smojax.dynamics.schemes import SCHEMES
 
 CHECKED = ("rms_error", "max_error", "chatter_tv", "state_rms_error")
-TOLERANCE = 0.1
 
 
-def _metrics(cfg: dict) -> dict:
+def _metrics(cfg: Config) -> dict:
     exp = Experiment(cfg)
     with float64():
         m, _ = jax.jit(exp.simulator())(exp.base_params())
     return {k: float(m[k]) for k in CHECKED}
 
 
-def refined(cfg: dict, factor: int) -> dict:
+def refined(cfg: Config, factor: int) -> Config:
     """The same study with the integrator's steps `factor` times finer: the one place that says
     what "the same run at dt/2" means. solver.dt / factor on the uniform grid, and a `solver.dt`
     dimension of a [sweep] divided likewise (unless it is relative to solver.dt); on the graded grid
     the first step / factor and `factor` times as many steps per sensor sample (`timegrid`). A
     sampled observer keeps its Ts: only the plant's integration is refined."""
-    c = copy.deepcopy(cfg)
-    c["solver"]["dt"] = cfg["solver"]["dt"] / factor
-    if cfg["solver"]["grid"] == "graded":
-        c["solver"]["graded_steps"] = cfg["solver"]["graded_steps"] * factor
-    for sec in ("grid", "random"):
-        table = (c.get("sweep") or {}).get(sec) or {}
-        if "solver.dt" in table:
-            table["solver.dt"] = _finer_spec(table["solver.dt"], factor)
-        elif isinstance(table.get("solver"), dict) and "dt" in table["solver"]:
-            table["solver"]["dt"] = _finer_spec(table["solver"]["dt"], factor)
-    return c
+    sol = cfg.solver
+    changes = {"solver.dt": sol.dt / factor}
+    if sol.grid == "graded":
+        changes["solver.graded_steps"] = sol.graded_steps * factor
+    if cfg.sweep is not None:
+        sweep = cfg.sweep
+        for sec in ("grid", "random"):
+            table = sweep.get(sec) or {}
+            if "solver.dt" in table:
+                table["solver.dt"] = _finer_spec(table["solver.dt"], factor)
+            elif isinstance(table.get("solver"), dict) and "dt" in table["solver"]:
+                table["solver"]["dt"] = _finer_spec(table["solver"]["dt"], factor)
+        changes["sweep"] = sweep
+    return cfg.with_values(changes)
 
 
 def _finer_spec(spec, factor: int):
@@ -83,16 +83,16 @@ def _rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else (0.0 if a == b else math.inf)
 
 
-def check(cfg: dict, metrics: dict | None = None, tol: float = TOLERANCE) -> dict:
+def check(cfg: Config, metrics: dict | None = None, tol: float = TOLERANCE) -> dict:
     """{metric: relative change dt → dt/2, …, "steps": [dt, dt/2, dt/4], "values": {metric: [m(dt),
     m(dt/2), m(dt/4)]}, "change_half_to_quarter": {...}, "tolerance", "converged"}; `metrics` are
     the run's own at dt (computed when None)."""
-    noise = cfg["noise"]
-    if noise["kind"] != "none" and noise["amplitude"] > 0 and noise["sample_period"] <= 0:
+    noise = cfg.noise
+    if noise.kind != "none" and noise.amplitude > 0 and noise.sample_period <= 0:
         raise ConfigError("the convergence check needs the noise held over a sensor period: noise.sample_period = 0 "
                           "draws a new value every step, a different signal at dt/2; set noise.sample_period "
                           "(e.g. to solver.dt)")
-    dt = cfg["solver"]["dt"]
+    dt = cfg.solver.dt
     values = {k: [] for k in CHECKED}
     for factor in (1, 2, 4):
         if factor == 1 and metrics is not None:
@@ -112,14 +112,14 @@ def check(cfg: dict, metrics: dict | None = None, tol: float = TOLERANCE) -> dic
     return out
 
 
-def expected_order(cfg: dict) -> int | None:
+def expected_order(cfg: Config) -> int | None:
     """The declared order p of the scheme that steps a continuous observer while its injections act
     (`Scheme.injection_order`, from its `order`): in its asymptotic range a metric m(dt) = m* + K·dtᵖ
     changes by 2ᵖ times more from dt to dt/2 than from dt/2 to dt/4. None for a sampled observer,
     whose own step Ts the check does not refine."""
-    if cfg["observer"]["implementation"] == "sampled":
+    if cfg.observer.implementation == "sampled":
         return None
-    return SCHEMES[cfg["solver"]["scheme"]].injection_order
+    return SCHEMES[cfg.solver.scheme].injection_order
 
 
 def implementation(cfg: dict) -> str:
@@ -170,36 +170,6 @@ def _rate(result: dict) -> str:
 
 # ---------------------------------------------------------------- a study's [sweep] convergence table
 
-OPTIONS = ("fraction", "n", "tolerance", "floor", "seed")
-
-
-@dataclass(frozen=True)
-class Spec:
-    """fraction or n: the share of each grid point's samples rerun, or their number; tolerance: the
-    relative change dt → dt/2 below which a metric counts as converged; floor: an absolute change
-    (in each metric's own unit: the fault's for rms_error and max_error, the fault's per second for
-    chatter_tv, the state's for state_rms_error) below which it counts as converged whatever its
-    relative size, so that a large relative change of a negligible error is not called
-    integrator-limited (0: none)."""
-    fraction: float | None
-    tolerance: float
-    seed: int
-    n: int | None = None
-    floor: float = 0.0
-
-    def resolved(self) -> dict:
-        """The table as the saved config holds it (every option filled in; floor where it is set)."""
-        out = dict(fraction=self.fraction) if self.n is None else dict(n=self.n)
-        out.update(tolerance=self.tolerance, seed=self.seed)
-        if self.floor:
-            out["floor"] = self.floor
-        return out
-
-    def per_point(self, n_per_point: int) -> int:
-        """Samples rerun per grid point: n, or ceil(fraction × n_per_point); at least one, at most all."""
-        k = self.n if self.n is not None else math.ceil(self.fraction * n_per_point - 1e-9)
-        return max(1, min(n_per_point, k))
-
 
 def median_confidence(converged, reruns) -> np.ndarray:
     """The sign test's confidence that a grid point's median change is below the tolerance, from
@@ -210,43 +180,6 @@ def median_confidence(converged, reruns) -> np.ndarray:
 
     k, n = np.asarray(converged, float), np.asarray(reruns, float)
     return np.where(n > 0, stats.binom.cdf(k - 1, n, 0.5), np.nan)
-
-
-def _number(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-
-
-def parse(cfg: dict) -> Spec | None:
-    """The `sweep.convergence` table of `cfg`, validated (None when the study has none)."""
-    raw = (cfg.get("sweep") or {}).get("convergence")
-    if raw is None:
-        return None
-    if not isinstance(raw, dict):
-        raise ConfigError(f"'sweep.convergence' = {raw!r} must be a table, e.g. convergence = {{ fraction = 0.05 }} "
-                          "(optional: tolerance = 0.1, seed = 1)")
-    check_keys(raw, OPTIONS, "sweep.convergence")
-    if ("fraction" in raw) == ("n" in raw):
-        raise ConfigError("'sweep.convergence' needs fraction or n (not both): the share of each grid point's samples "
-                          "rerun at dt/2 and dt/4, e.g. convergence = { fraction = 0.05 }, or their number, "
-                          "convergence = { n = 5 }")
-    f, n = raw.get("fraction"), raw.get("n")
-    if f is not None and (not _number(f) or not 0 < f <= 1):
-        raise ConfigError(f"'sweep.convergence.fraction' = {f!r} must be a number in (0, 1] (at least one sample "
-                          "per grid point is rerun)")
-    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-        raise ConfigError(f"'sweep.convergence.n' = {n!r} must be an integer ≥ 1 (samples rerun per grid point)")
-    floor = raw.get("floor", 0.0)
-    if not _number(floor) or floor < 0:
-        raise ConfigError(f"'sweep.convergence.floor' = {floor!r} must be a number ≥ 0 (an absolute change, in each "
-                          "metric's own unit, below which it counts as converged)")
-    tol = raw.get("tolerance", TOLERANCE)
-    if not _number(tol) or not tol > 0:
-        raise ConfigError(f"'sweep.convergence.tolerance' = {tol!r} must be a number > 0 (the relative change "
-                          "from dt to dt/2 below which a metric counts as converged; 0.1 = 10 %)")
-    seed = raw.get("seed", cfg.get("seed", 0))
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"'sweep.convergence.seed' = {seed!r} must be an integer")
-    return Spec(fraction=None if f is None else float(f), tolerance=float(tol), seed=seed, n=n, floor=float(floor))
 
 
 # ---------------------------------------------------------------- which samples
@@ -261,7 +194,7 @@ def _mix(x: np.ndarray) -> np.ndarray:
         return x ^ (x >> np.uint64(31))
 
 
-def subset(spec: Spec, study) -> np.ndarray:
+def subset(spec: ConvergenceSpec, study) -> np.ndarray:
     """The rerun sample indices, sorted: `spec.per_point` of every grid point of `study`."""
     n, k = study.n_per_point, spec.per_point(study.n_per_point)
     salt = _mix(np.asarray([spec.seed % 2**64], np.uint64))[0]
@@ -276,18 +209,17 @@ def subset(spec: Spec, study) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
-def check_noise(cfg: dict, study, base: dict, samples: np.ndarray) -> None:
+def check_noise(cfg: Config, study, base: dict, samples: np.ndarray) -> None:
     """Refuse a sensor that samples anew every step at any rerun sample (noise.sample_period below
     its step) while it draws noise or delays by whole samples: at dt/2 that would be another signal
     (or another delay), not the same one integrated more finely."""
-    sensor = cfg.get("sensor") or {}
-    delayed = sensor.get("delay", 0) > 0 or any(d.path == ("sensor", "delay") for d in study.dims)
-    if cfg["noise"]["kind"] == "none" and not delayed:
+    delayed = cfg.sensor.delay > 0 or any(d.path == ("sensor", "delay") for d in study.dims)
+    if cfg.noise.kind == "none" and not delayed:
         return
     _, params = study.table(samples, base)  # every leaf with a leading sample axis
     n = len(samples)
     amp = np.max(np.abs(np.asarray(params["noise"]["amplitude"], float)).reshape(n, -1), axis=1)
-    if cfg["noise"]["kind"] == "none":
+    if cfg.noise.kind == "none":
         amp = np.zeros(n)
     delay = np.asarray(params["sensor"]["delay"], float).reshape(n) if "sensor" in params else np.zeros(n)
     ts = np.asarray(params["noise"]["sample_period"], float).reshape(n)

@@ -44,7 +44,7 @@ def run_plant(plant: Plant, overrides: dict | None = None, force: bool = False, 
 
     cfg = plant_config(plant, overrides)
     report = admissibility(cfg, force=force, stream=sys.stderr if stream is None else stream)
-    return run(cfg, out=None if out is None else Path(out), stream=stream, warnings=report.prerun_warnings)
+    return run(report.config, out=None if out is None else Path(out), stream=stream, warnings=report.prerun_warnings)
 
 
 def study_plant(plant: Plant, overrides: dict, out: str | Path, force: bool = False, progress: bool = False,
@@ -57,4 +57,4 @@ def study_plant(plant: Plant, overrides: dict, out: str | Path, force: bool = Fa
 
     cfg = plant_config(plant, overrides)
     report = admissibility(cfg, force=force, stream=sys.stderr if stream is None else stream)
-    return run_sweep(cfg, Path(out), progress=progress, stream=stream, warnings=report.prerun_warnings)
+    return run_sweep(report.config, Path(out), progress=progress, stream=stream, warnings=report.prerun_warnings)

@@ -4,13 +4,13 @@ chunk), and the bounds the study is checked against (`study_bounds`: m₁, the s
 limit, γ₂, the worst boundary-layer ratios)."""
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
 
 from smojax.study import convergence, memory, sensitivity
-from smojax.config import ConfigError, statistics
+from smojax.config import Config, ConfigError, statistics
+from smojax.config import convergence as convergence_spec
 from smojax.config.experiment import Experiment
 from smojax.dynamics.sampled import implicit_discretisation
 from smojax.dynamics.schemes import implicit_alternative, sliding_gains, stability_ratio
@@ -45,14 +45,14 @@ def check_size(study: Study) -> None:
 class Plan:
     """Everything fixed before the first chunk: experiment, study, layout, dtype, step count."""
 
-    cfg: dict          # resolved config (what config.toml / study.json hold)
+    cfg: Config        # resolved config (what config.toml / study.json hold)
     exp: Experiment
     study: Study
     chunk_size: int
     dtype: str
     n_steps: int
     max_delay: int = 0  # the largest sensor.delay of any sample: the length of the compiled delay buffer
-    convergence: "convergence.Spec | None" = None  # [sweep] convergence: the rerun at dt/2, dt/4
+    convergence: convergence_spec.ConvergenceSpec | None = None  # [sweep] convergence: the rerun at dt/2, dt/4
     statistics: statistics.Statistics = statistics.Statistics()  # [sweep] confidence, limits, …
 
     @property
@@ -86,7 +86,7 @@ def _check_dtype(name, v):
     return v
 
 
-def plan(cfg: dict, chunk_size: int | None = None, dtype: str | None = None, saved: dict | None = None) -> Plan:
+def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, saved: dict | None = None) -> Plan:
     """Validate the config and its [sweep] table; fix chunk size, dtype and the compiled step count.
 
     Precedence for chunk size and dtype: the argument (CLI) > [sweep] > the saved study (--resume) >
@@ -94,7 +94,8 @@ def plan(cfg: dict, chunk_size: int | None = None, dtype: str | None = None, sav
     """
     exp = Experiment(cfg)
     exp.design  # system, decoupling, gains: bad input fails here, before anything is written
-    sw = cfg.get("sweep", {})
+    cfg = exp.cfg  # with the gains the design synthesized
+    sw = cfg.sweep or {}
     stats = statistics.parse(cfg)
     study = sensitivity.design(parse_study(cfg, exp.base_params()), stats.sensitivity, sw.get("n_per_point"))
     check_size(study)
@@ -106,38 +107,36 @@ def plan(cfg: dict, chunk_size: int | None = None, dtype: str | None = None, sav
     lim = sw.get("chatter_limit")
     if lim is not None and (isinstance(lim, bool) or not isinstance(lim, (int, float)) or not lim > 0):
         raise ConfigError(f"'sweep.chatter_limit' = {lim!r} must be a number > 0 (chatter_tv per second)")
-    sol = cfg["solver"]
-    n_steps = exp.steps_for(study.min_dt(sol["dt"]))
+    n_steps = exp.steps_for(study.min_dt(cfg.solver.dt))
     check_measurement_dims(cfg, study)
-    conv = convergence.parse(cfg)
+    conv = convergence_spec.parse(cfg)
     if conv is not None:
         convergence.check_noise(cfg, study, exp.base_params(), convergence.subset(conv, study))
-    resolved = copy.deepcopy(cfg)
-    resolved["sweep"] = {k: v for k, v in dict(
+    sweep = {k: v for k, v in dict(
         n_per_point=study.n_per_point, chunk_size=cs, dtype=dt, chatter_limit=lim, scenarios=study.scenarios,
         grid={d.key: d.spec() for d in study.grid}, random={d.key: d.spec() for d in study.random},
         convergence=conv.resolved() if conv is not None else None).items()
         if v is not None}
     given = stats.resolved()  # only the keys the study gives: an older study's saved config stays the same
-    resolved["sweep"].update({k: v for k, v in given.items() if k in sw})
-    return Plan(cfg=resolved, exp=exp, study=study, chunk_size=cs, dtype=dt, n_steps=n_steps,
-                max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg["sensor"]["delay"]))), convergence=conv,
+    sweep.update({k: v for k, v in given.items() if k in sw})
+    return Plan(cfg=cfg.with_values({"sweep": sweep}), exp=exp, study=study, chunk_size=cs, dtype=dt, n_steps=n_steps,
+                max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg.sensor.delay))), convergence=conv,
                 statistics=stats)
 
 
-def check_measurement_dims(cfg: dict, study) -> None:
+def check_measurement_dims(cfg: Config, study) -> None:
     """Per-sample keys that the step grid or the sampled observer cannot follow."""
     varied = {d.path for d in study.dims}
-    if cfg["solver"]["grid"] == "graded":
+    if cfg.solver.grid == "graded":
         for path, key in ((("dt",), "solver.dt"), (("noise", "sample_period"), "noise.sample_period")):
             if path in varied:
                 raise ConfigError(f"sweep: '{key}' cannot vary per sample on solver.grid = 'graded' (the grid "
                                   "inside each sensor sample is compiled once); run one study per value")
     if ("sample_period",) in varied:
-        if cfg["observer"]["implementation"] != "sampled":
+        if cfg.observer.implementation != "sampled":
             raise ConfigError("sweep: 'observer.sample_period' varies, but observer.implementation = "
                               "'continuous' does not use it; set observer.implementation = 'sampled'")
-        dt = cfg["solver"]["dt"]
+        dt = cfg.solver.dt
         for d in study.dims:
             if d.path != ("sample_period",):
                 continue
@@ -160,8 +159,8 @@ def study_bounds(p: Plan) -> dict:
     def get(*path):
         return np.broadcast_to(np.asarray(get_path(params, path), np.float64), (p.n_samples,))
 
-    kind = cfg["fault"]["kind"]
-    gamma2 = None if kind == "none" else float(np.max(FAULTS[kind].bound(params["fault"], cfg["solver"]["t_final"])[0]))
+    kind = cfg.fault.kind
+    gamma2 = None if kind == "none" else float(np.max(FAULTS[kind].bound(params["fault"], cfg.solver.t_final)[0]))
     path, factor, lim, scheme = exp.observer_stepping()
     step = get(*path) * factor
     r1, r2 = stability_ratio(exp.design, exp.decoupled, step, get("design", "rho1"), get("design", "delta3"),
@@ -186,9 +185,9 @@ def _implicit_advice(cfg) -> str:
     """" or <key> = …": a registered way of stepping the observer that solves the injection implicitly
     (a scheme, `schemes.implicit_alternative`, or a sampled observer's discretisation without a
     stability limit); "" where none is registered."""
-    obs = cfg["observer"]
-    if obs["implementation"] == "sampled":
-        key, alt = "observer.discretisation", implicit_discretisation(obs["discretisation"])
+    obs = cfg.observer
+    if obs.implementation == "sampled":
+        key, alt = "observer.discretisation", implicit_discretisation(obs.discretisation)
     else:
-        key, alt = "solver.scheme", implicit_alternative(cfg["solver"]["scheme"], obs["injection"])
+        key, alt = "solver.scheme", implicit_alternative(cfg.solver.scheme, obs.injection)
     return "" if alt is None else f" or {key} = \"{alt}\""

@@ -15,6 +15,7 @@ import pandas as pd
 from smojax.engine import store as results
 from smojax.engine.programs import compile_program
 from smojax.numerics import float64
+from smojax.config import Config
 from smojax.config.experiment import Experiment
 from smojax.study import memory
 from smojax.dynamics.metrics import NAMES
@@ -64,7 +65,7 @@ def simulate_run(exp: Experiment):
     return metrics, trace_frame(exp, tr), dict(compile_seconds=t1 - t0, run_seconds=t2 - t1, steps=n_steps)
 
 
-def run(cfg: dict, out: Path | None, overwrite: bool = False, finish: Callable[[Path], object] | None = None,
+def run(cfg: Config, out: Path | None, overwrite: bool = False, finish: Callable[[Path], object] | None = None,
         stream=None, check_convergence: bool = False, warnings: list[str] | None = None) -> RunResult:
     """Run one scenario and write its results folder (config.toml, meta.json, trace.parquet,
     metrics.json, and what `finish(folder)` adds: the CLI passes the report). Everything is checked before anything
@@ -75,6 +76,7 @@ def run(cfg: dict, out: Path | None, overwrite: bool = False, finish: Callable[[
     stream = sys.stderr if stream is None else stream
     exp = Experiment(cfg)
     exp.design  # builds system, decoupling and design: bad input fails here
+    cfg = exp.cfg  # with the gains the design synthesized
     n_rec, cols = exp.n_steps // exp.record_every(), memory.trace_floats(exp)
     memory.check(2 * n_rec * cols * 8, f"{n_rec:,} recorded steps × {cols} trace columns × 8 bytes, on the device "
                  "and in the table", "shorten solver.t_final, or record fewer steps (output.record_dt = a multiple "
@@ -89,7 +91,7 @@ def run(cfg: dict, out: Path | None, overwrite: bool = False, finish: Callable[[
         from smojax.study.convergence import check
 
         metrics["convergence"] = check(cfg, metrics)
-    meta = results.meta(cfg, dtype="float64", kind="run", scheme=cfg["solver"]["scheme"], warning=warn,
+    meta = results.meta(cfg, dtype="float64", kind="run", scheme=cfg.solver.scheme, warning=warn,
                         warnings=list(warnings) if warnings is not None else ([warn] if warn else []), **timing)
     if out is not None:
         out = Path(out)

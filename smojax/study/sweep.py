@@ -45,7 +45,7 @@ from smojax.numerics import float64
 from smojax.study import sensitivity, sweep_convergence
 from smojax.study import resume as sweep_resume
 from smojax.study.analysis import summarize
-from smojax.config import ConfigError
+from smojax.config import Config, ConfigError
 from smojax.study.chunks import Engine
 from smojax.study.plan import Plan, study_bounds
 from smojax.study.resume import done_chunks
@@ -66,7 +66,7 @@ class SweepResult:
 
 
 @float64()  # the host-side draws and tables in float64 whatever the process's setting
-def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
+def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
               dtype: str | None = None, resume_command: str | None = None, devices=None, progress: bool = True,
               on_chunk: Callable[[int], None] | None = None, finish: Callable[[Path], object] | None = None,
               stream=None, warnings: list[str] | None = None) -> SweepResult:
@@ -137,7 +137,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
         if not lead:
             return None
         if not static:
-            static.update(results.meta(p.cfg, dtype=p.dtype, kind="sweep", scheme=p.cfg["solver"]["scheme"],
+            static.update(results.meta(p.cfg, dtype=p.dtype, kind="sweep", scheme=p.cfg.solver.scheme,
                                        warnings=list(warnings or [])))
             if engine is not None:
                 static["devices"] = [str(d) for d in engine.runner.devices]
@@ -150,7 +150,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
         run_s = sum(s["run_seconds"] for s in sessions)
         n_run = sum(s["samples"] for s in sessions)
         m = dict(static)
-        m.update(dt=p.cfg["solver"]["dt"], t_final=p.cfg["solver"]["t_final"], steps=p.n_steps,
+        m.update(dt=p.cfg.solver.dt, t_final=p.cfg.solver.t_final, steps=p.n_steps,
                  n_samples=p.n_samples, n_grid_points=p.study.n_grid_points, n_per_point=p.study.n_per_point,
                  chunk_size=p.chunk_size, n_chunks=p.n_chunks, chunks_done=len(done),
                  # cumulative over every session that computed chunks in this folder (a chunk that
@@ -186,7 +186,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
             session["compile_seconds"] = engine.runner.compile()
             write_meta(False)
             bar = tqdm(total=sum(len(p.chunk_samples(c)) for c in todo), unit="sample", disable=not (progress and lead),
-                       file=stream, desc=f"{p.cfg.get('name', 'sweep')} ({len(todo)} chunks)", smoothing=0.1,
+                       file=stream, desc=f"{p.cfg.name} ({len(todo)} chunks)", smoothing=0.1,
                        dynamic_ncols=True)
             t0 = time.perf_counter()
             pending: deque = deque()
@@ -275,7 +275,7 @@ def run_sweep(cfg: dict, out: Path, resume: bool = False, overwrite: bool = Fals
 def _done_line(p: Plan, meta: dict, session: dict) -> str:
     """What this call did (its own chunks and timings only), then the folder's cumulative work,
     labelled as such when earlier sessions added to it."""
-    head = (f"{p.cfg.get('name')}: {p.n_samples} samples ({p.study.n_grid_points} grid points × "
+    head = (f"{p.cfg.name}: {p.n_samples} samples ({p.study.n_grid_points} grid points × "
             f"{p.study.n_per_point}), {meta['n_diverged']} diverged")
     conv = meta.get("convergence")
     tail = ("\n  " + sweep_convergence.line(conv, session.get("convergence"))

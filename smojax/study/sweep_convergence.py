@@ -83,7 +83,7 @@ def refined_plan(p, factor: int, batch: int):
     """The plan of the same study with the step `factor` times finer (`convergence.refined`), its
     chunk size the rerun's batch; the convergence table itself is left out (it is not rerun)."""
     cfg = refined(p.cfg, factor)
-    cfg["sweep"].pop("convergence", None)
+    cfg = cfg.with_values({"sweep": {k: v for k, v in cfg.sweep.items() if k != "convergence"}})
     return replace(plan(cfg, p.chunk_size, p.dtype), chunk_size=batch)
 
 
@@ -112,7 +112,7 @@ def rerun(p, out: Path, *, lead: bool = True, devices=None, progress: bool = Fal
     if not todo:
         return done
     bar = tqdm(total=sum(len(parts[ids[i][1]]) for i in todo), unit="sample", file=stream,
-               disable=not (progress and lead), desc=f"{p.cfg.get('name', 'sweep')} convergence", dynamic_ncols=True)
+               disable=not (progress and lead), desc=f"{p.cfg.name} convergence", dynamic_ncols=True)
     try:
         for f in FACTORS:
             mine = [ids[i][1] for i in todo if ids[i][0] == f]
@@ -247,7 +247,7 @@ def meta_record(p, verdicts: pd.DataFrame | None, sessions: list) -> dict:
     """meta.json's "convergence": the options, the steps, the samples and the verdict count, the
     rerun's timings summed over the sessions that computed any."""
     spec = p.convergence
-    dt = p.cfg["solver"]["dt"]
+    dt = p.cfg.solver.dt
     runs = [s["convergence"] for s in sessions if isinstance(s.get("convergence"), dict)]
     n = sum(len(x) for x in pieces(p))
     return dict(spec.resolved(), factors=[1, *FACTORS], steps=[dt, *(dt / f for f in FACTORS)],

@@ -29,7 +29,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from smojax.config import for_folder
+from smojax.config import Config, for_folder
 from smojax.dynamics.metrics import FLOAT_METRICS
 from smojax.engine import store as results
 from smojax.study import resume as study_resume
@@ -106,7 +106,7 @@ class Keeper:
             self.on_step(run, step)
 
 
-def check_folder(out: Path, cfg: dict, resume: bool, overwrite: bool) -> bool:
+def check_folder(out: Path, cfg: Config, resume: bool, overwrite: bool) -> bool:
     """Check the results folder before the tuning starts (or resumes): with `resume`, a non-empty
     `out` must be a tune started with this config (the messages and checks of a study's --resume).
     Returns whether there is progress to resume."""
@@ -116,7 +116,7 @@ def check_folder(out: Path, cfg: dict, resume: bool, overwrite: bool) -> bool:
     return saved is not None
 
 
-def start(folder: Path, cfg: dict) -> None:
+def start(folder: Path, cfg: Config) -> None:
     """The files a new tuning writes before its first step: tune-state.json and config.toml."""
     folder.mkdir(parents=True, exist_ok=True)
     results.claim(folder, "tune", [STATE, PROGRESS, "config.toml"])  # first: the folder is ours

@@ -19,7 +19,6 @@ A searched number is the drawn number: for a relative key the factor on the conf
 """
 from __future__ import annotations
 
-import copy
 import math
 import shutil
 import sys
@@ -30,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from smojax.config import Config
 from smojax.config.experiment import Experiment
 from smojax.config.study import _ELEMENT, get_path, set_values
 from smojax.config.worst import SEARCHED_METRICS, WorstSpec, parse_worst
@@ -38,29 +38,22 @@ from smojax.numerics import float64
 from smojax.study.falsify import SEARCHES, Problem, Search, random_search
 
 
-def worst_config(cfg: dict, spec: WorstSpec, row: dict, base: dict) -> dict:
+def worst_config(cfg: Config, spec: WorstSpec, row: dict, base: dict) -> Config:
     """The config of one searched point as a plain run: every searched key's leaf written into its
     config key, `seed` = the point's noise seed, the [sweep], [worst] and [tune] tables removed."""
     dims = [b.dim for b in spec.boxes]
     p = set_values(dims, {b.key: row[b.key] for b in spec.boxes}, base)
-    out = {k: copy.deepcopy(v) for k, v in cfg.items() if k not in ("sweep", "worst", "tune")}
+    changes = {"sweep": None, "worst": None, "tune": None, "seed": int(row["noise_seed"])}
     for d in dims:
         m = _ELEMENT.match(d.key)
         name = m["base"] if m else d.key
         if name.startswith("system.physical."):  # the true plant's, the observer keeps the model
             name = "plant.physical." + name.split(".", 2)[2]
-        *sections, leaf = name.split(".")
-        table = out
-        for sec in sections:  # system.physical may be absent: the plant's defaults
-            if not isinstance(table.get(sec), dict):
-                table[sec] = {}
-            table = table[sec]
         value = np.asarray(get_path(p, d.path), float)
-        old = table.get(leaf)
-        table[leaf] = int(round(float(value))) if isinstance(old, int) and not isinstance(old, bool) else (
+        old = cfg.value(name)
+        changes[name] = int(round(float(value))) if isinstance(old, int) and not isinstance(old, bool) else (
             value.tolist() if value.ndim else float(value))
-    out["seed"] = int(row["noise_seed"])
-    return out
+    return cfg.with_values(changes)
 
 
 def _point(row: dict, spec: WorstSpec) -> dict:
@@ -81,43 +74,43 @@ def paths(search: Search) -> list[dict]:
     return list(out.values())
 
 
-def bounds_at(cfg: dict, trace: pd.DataFrame | None = None) -> dict:
+def bounds_at(cfg: Config, trace: pd.DataFrame | None = None) -> dict:
     """The paper's bounds at one case: Lemma 4.7's (4.12) ρ₁ > γ₂ and (4.13) ρ₂ > γ₁ + γ₂ as
     `smojax design` states them (γ₂ the fault's bound over the horizon, γ₁ the matched
     disturbance's, Assumption 4.6), and, from a trace, the largest |f_a| against ρ₁."""
     from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
     from smojax.study.checks import Bounds, disturbance_matching, switching_gain_checks
 
-    exp = Experiment(copy.deepcopy(cfg))
-    fault = cfg["fault"]
-    fp = {k: fault.get(k, v) for k, v in FAULT_DEFAULTS.items()}
-    g2, how = FAULTS[fault["kind"]].bound(fp, cfg["solver"]["t_final"])
-    match = disturbance_matching(exp.decoupled, cfg["disturbance"]["amplitude"])
+    exp = Experiment(cfg)
+    fault = cfg.fault
+    fp = {k: getattr(fault, k, v) for k, v in FAULT_DEFAULTS.items()}
+    g2, how = FAULTS[fault.kind].bound(fp, cfg.solver.t_final)
+    match = disturbance_matching(exp.decoupled, cfg.disturbance.amplitude)
     b = Bounds(gamma1=match.gamma1, gamma2=float(g2), gamma3=math.nan, gamma4=math.nan, gamma2_how=how)
     out = {c.name: {"status": c.status, "detail": c.detail}
-           for c in switching_gain_checks(exp.design, b, match, fault["kind"], fp)}
-    out.update(gamma1=match.gamma1, gamma2=float(g2), rho1=cfg["observer"]["rho1"], rho2=cfg["observer"]["rho2"])
+           for c in switching_gain_checks(exp.design, b, match, fault.kind, fp)}
+    out.update(gamma1=match.gamma1, gamma2=float(g2), rho1=cfg.observer.rho1, rho2=cfg.observer.rho2)
     if trace is not None:
         fa = float(np.nanmax(np.abs(trace["fault"].to_numpy())))
         out["max_abs_fault"] = fa
-        out["fault_exceeds_rho1"] = bool(fa >= cfg["observer"]["rho1"])
+        out["fault_exceeds_rho1"] = bool(fa >= cfg.observer.rho1)
     return out
 
 
-def prepare(cfg: dict) -> tuple[Experiment, WorstSpec]:
+def prepare(cfg: Config) -> tuple[Experiment, WorstSpec]:
     """The experiment and its [worst] search, validated: bad input fails here, before anything is
     simulated or written."""
     exp = Experiment(cfg)
     exp.design
-    return exp, parse_worst(cfg, exp.base_params())
+    return exp, parse_worst(exp.cfg, exp.base_params())
 
 
-def worst(cfg: dict, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
+def worst(cfg: Config, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
           finish: Callable[[Path], object] | None = None) -> dict:
     """Search the worst case of the [worst] table, with its random-search baseline; write the results
     folder `out` (and what `finish(folder)` adds: the CLI's report) unless it is None."""
     exp, spec = prepare(cfg)
-    base = exp.base_params()
+    cfg, base = exp.cfg, exp.base_params()
     if out is not None:
         results.check_target(Path(out), overwrite=overwrite)
     say = (lambda text: print(text, file=stream)) if progress else None
@@ -150,7 +143,7 @@ def _label(metric) -> str:
     return metric if isinstance(metric, str) else " + ".join(f"{w:g}·{k}" for k, w in metric.items())
 
 
-def _write(out: Path, cfg: dict, res: dict, rows: pd.DataFrame, cfg_w: dict, finish, stream) -> None:
+def _write(out: Path, cfg: Config, res: dict, rows: pd.DataFrame, cfg_w: Config, finish, stream) -> None:
     from smojax.study.run import run
 
     staging = results.make_staging(out)
@@ -163,7 +156,7 @@ def _write(out: Path, cfg: dict, res: dict, rows: pd.DataFrame, cfg_w: dict, fin
         res["convergence"] = case.metrics["convergence"]
         res["bounds"] = {"worst": bounds_at(cfg_w, case.trace), "nominal": bounds_at(cfg)}
         results.write_json(staging / "meta.json", results.meta(
-            cfg, dtype="float64", kind="worst", scheme=cfg["solver"]["scheme"], steps=res["simulation_steps"],
+            cfg, dtype="float64", kind="worst", scheme=cfg.solver.scheme, steps=res["simulation_steps"],
             compile_seconds=res["compile_seconds"], run_seconds=res["search_seconds"] + res["random_search"]["seconds"]))
         results.write_json(staging / "worst.json", res)
         results.claim(staging, "worst", ["worst"])  # the nested run folder: --overwrite replaces it too
