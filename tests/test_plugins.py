@@ -174,7 +174,7 @@ def test_a_registered_law_stays_out_of_other_configs(folder, tmp_path):
     cfg = load(other)
     assert "power_rate" in INJECTIONS and not {"alpha", "k1", "k2"} & set(cfg.to_dict()["observer"])
     assert load(other, ["observer.injection=power_rate"]).observer.alpha == 2.0  # its own law: filled
-    assert load(other, ["observer.k1=[1.0, 2.0]"])["observer"]["k1"] == [1.0, 2.0]     # given: kept
+    assert load(other, ["observer.k1=[1.0, 2.0]"]).observer.k1 == [1.0, 2.0]     # given: kept
     out = tmp_path / "old"
     assert main(["sweep", str(other), "--out", str(out), "--no-report"]) == 0
     state = json.loads((out / "study.json").read_text())

@@ -134,7 +134,7 @@ def test_a_name_is_a_plain_folder_name(name):
 def test_a_file_stem_becomes_a_valid_name(tmp_path):
     f = tmp_path / "my study (v2).toml"
     f.write_text('[system]\nkind = "example_6_1"\n')
-    assert load(f)["name"] == "my_study__v2_"
+    assert load(f).name == "my_study__v2_"
 
 
 def test_empty_name_cannot_delete_results(tmp_path, capsys, monkeypatch):

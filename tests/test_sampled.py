@@ -61,7 +61,7 @@ def test_at_1ms_the_explicit_discretisation_chatters_and_the_implicit_one_does_n
 
 def test_a_sampled_observer_converges_in_the_plant_step_at_fixed_ts():
     cfg = load(EX61, overrides=sampled("implicit", 1e-3, 1e-4))
-    assert refined(cfg, 2)["observer"]["sample_period"] == 1e-3
+    assert refined(cfg, 2).observer.sample_period == 1e-3
     res = check(cfg)
     assert res["converged"], res
 
@@ -93,7 +93,7 @@ def test_graded_grid_resolves_the_held_noise_that_a_uniform_step_smooths_away():
     assert not coarse["converged"]  # the semi-implicit step at dt = 1e-3 under-reports the kicks
     graded = {**over, "solver.grid": "graded", "solver.dt": 1e-5, "solver.graded_steps": 8}
     cfg = load(EX61, overrides=graded)
-    assert refined(cfg, 2)["solver"]["graded_steps"] == 16 and refined(cfg, 2)["solver"]["dt"] == 5e-6
+    assert refined(cfg, 2).solver.graded_steps == 16 and refined(cfg, 2).solver.dt == 5e-6
     res = check(cfg)
     assert res["converged"], res
     assert res["values"]["rms_error"][0] > 2 * coarse["values"]["rms_error"][0]
