@@ -1,5 +1,6 @@
-"""A study's `[sweep] convergence` table → `ConvergenceSpec`: which samples are rerun at dt/2 and dt/4
-(`smojax.study.convergence.subset`), and the tolerance their changes are held to."""
+"""What "the same run at dt/2" is (`refined`), and a study's `[sweep] convergence` table →
+`ConvergenceSpec`: which samples are rerun at dt/2 and dt/4 (`smojax.study.convergence.subset`),
+and the tolerance their changes are held to."""
 from __future__ import annotations
 
 import math
@@ -75,3 +76,45 @@ def parse(cfg: Config) -> ConvergenceSpec | None:
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"'sweep.convergence.seed' = {seed!r} must be an integer")
     return ConvergenceSpec(fraction=None if f is None else float(f), tolerance=float(tol), seed=seed, n=n, floor=float(floor))
+
+
+def refined(cfg: Config, factor: int, rerun: bool = False) -> Config:
+    """The same study with the integrator's steps `factor` times finer: the one place that says
+    what "the same run at dt/2" means. solver.dt / factor on the uniform grid, and a `solver.dt`
+    dimension of a [sweep] divided likewise (unless it is relative to solver.dt); on the graded grid
+    the first step / factor and `factor` times as many steps per sensor sample (`timegrid`). A
+    sampled observer keeps its Ts: only the plant's integration is refined. `rerun`: a study's rerun,
+    without its own [sweep] convergence table (a rerun is not rerun again)."""
+    sol = cfg.solver
+    changes = {"solver.dt": sol.dt / factor}
+    if sol.grid == "graded":
+        changes["solver.graded_steps"] = sol.graded_steps * factor
+    if cfg.sweep is not None:
+        sweep = cfg.sweep
+        for sec in ("grid", "random"):
+            table = sweep.get(sec) or {}
+            if "solver.dt" in table:
+                table["solver.dt"] = _finer_spec(table["solver.dt"], factor)
+            elif isinstance(table.get("solver"), dict) and "dt" in table["solver"]:
+                table["solver"]["dt"] = _finer_spec(table["solver"]["dt"], factor)
+        if rerun:
+            sweep.pop("convergence", None)
+        changes["sweep"] = sweep
+    return cfg.with_values(changes)
+
+
+def _finer_spec(spec, factor: int):
+    """A [sweep] dimension of solver.dt with every step divided by `factor` (smojax/config/study.py's forms:
+    a list, {values|choice = [...]}, {linspace|logspace = [lo, hi, n]}, {uniform|log_uniform|normal =
+    [a, b]}); one relative to solver.dt is left as it is (solver.dt itself is refined)."""
+    if isinstance(spec, list):
+        return [v / factor for v in spec]
+    if not isinstance(spec, dict) or spec.get("relative"):
+        return spec
+    out = dict(spec)
+    for kind, args in spec.items():
+        if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
+            out[kind] = [args[0] / factor, args[1] / factor, args[2]]
+        elif kind in ("values", "choice", "uniform", "log_uniform", "normal") and isinstance(args, list):
+            out[kind] = [v / factor for v in args]
+    return out

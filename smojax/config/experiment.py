@@ -71,6 +71,11 @@ PARAM_PATHS = _ParamPaths()
 JUMP_RATIO = 0.5  # |λ|·dt above which a continuous observer smooths the measurement's jumps away
 
 
+def fault_params(cfg: Config) -> dict:
+    """The fault's numbers, every kind's (`signals.FAULT_DEFAULTS`), the config's where it gives them."""
+    return {k: getattr(cfg.fault, k, v) for k, v in FAULT_DEFAULTS.items()}
+
+
 def build_system(cfg: Config) -> Plant:
     """The config's plant (`plants.PLANTS[system.kind]`) with the `[input]` law as its u, unless the
     plant gives its own u(t, y, params)."""
@@ -313,7 +318,7 @@ class Experiment:
             design=self.design.astype(dtype, np),
             dt=f(c.solver.dt),
             x0=f(c.plant.x0), xhat0=f(c.observer.xhat0),
-            fault={k: f(getattr(c.fault, k, v)) for k, v in FAULT_DEFAULTS.items()},
+            fault={k: f(v) for k, v in fault_params(c).items()},
             disturbance={k: f(getattr(c.disturbance, k)) for k in ("amplitude", "frequency", "phase")},
             noise={k: f(getattr(c.noise, k)) for k in ("amplitude", "sample_period", "bandwidth")},
             sensor=dict(delay=f(c.sensor.delay), **{  # lsb, bias: one per output

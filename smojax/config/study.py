@@ -470,3 +470,43 @@ def parse_study(cfg: Config, base: dict, sweep: Mapping | None = None) -> Study:
         raise ConfigError(f"'sweep.scenarios' = {sc!r} must be a positive integer that divides the study's "
                           f"{study.n_samples} samples (samples i and i + scenarios share their random draws)")
     return study
+
+
+DEFAULT_CHUNK = 512
+DTYPES = ("float64", "float32")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What [sweep] says besides its dimensions, as given (None: not given): samples per grid point,
+    samples per compiled batch, dtype, the report's chatter limit, and the table's keys (those a
+    saved config records again)."""
+
+    n_per_point: int | None
+    chunk_size: int | None
+    dtype: str | None
+    chatter_limit: float | None
+    keys: tuple
+
+
+def check_chunk(name: str, v):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ConfigError(f"'{name}' = {v!r} must be a positive integer")
+    return v
+
+
+def check_dtype(name: str, v):
+    if v not in DTYPES:
+        raise ConfigError(f"'{name}' = {v!r} is not one of {', '.join(DTYPES)}")
+    return v
+
+
+def parse_layout(cfg: Config) -> Layout:
+    """The [sweep] table's n_per_point, chunk_size, dtype and chatter_limit, each checked where given
+    (`parse_study` checks n_per_point and chatter_limit with the dimensions)."""
+    sw = cfg.sweep or {}
+    cs, dt = sw.get("chunk_size"), sw.get("dtype")
+    return Layout(n_per_point=sw.get("n_per_point"), chunk_size=None if cs is None else check_chunk("sweep.chunk_size", cs),
+                  dtype=None if dt is None else check_dtype("sweep.dtype", dt), chatter_limit=sw.get("chatter_limit"),
+                  keys=tuple(sw))
+

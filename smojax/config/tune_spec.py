@@ -13,7 +13,7 @@ import numpy as np
 
 from smojax.config.experiment import PARAM_PATHS
 from smojax.config.spec import Config
-from smojax.config.study import _ELEMENT, get_path
+from smojax.config.study import _ELEMENT, Study, get_path, parse_study
 from smojax.config.tune import PARAM_KEYS, flat_params, no_gradient
 from smojax.config.worst import WorstSpec, parse_worst
 from smojax.registry import ConfigError, check_keys
@@ -67,6 +67,7 @@ class TuneSpec:
     map: int
     worst_rounds: int = 3
     worst: WorstSpec | None = None  # objective = "worst": the [worst] search
+    study: Study | None = None  # the samples: train + validate draws of the [sweep.random] distributions
 
     @property
     def n_runs(self) -> int:
@@ -167,4 +168,6 @@ def parse_tune(cfg: Config, base: dict) -> TuneSpec:
         spec = dataclasses.replace(spec, worst=w)
     if spec.map and len(params) < 2:
         raise ConfigError("'tune.map' draws the first two parameters: tune at least two")
-    return spec
+    random, n = (cfg.sweep or {}).get("random", {}), spec.train + spec.validate
+    study = parse_study(cfg, base, sweep={"random": random, "n_per_point": n}) if random else Study((), (), n, cfg.seed)
+    return dataclasses.replace(spec, study=study)

@@ -46,13 +46,13 @@ from smojax.model.decoupling import (E1_NONZERO, OBS_1, REL_DEGREE, ZEROS_1, Dec
                                      check_assumption_2_1)
 from smojax.model.sensor_sets import sensor_sets
 from smojax.config import Config
-from smojax.config.experiment import Experiment
+from smojax.config.experiment import Experiment, fault_params
 from smojax.dynamics.observer import Design
 from smojax.engine.store import jsonable
 from smojax.numerics import float64
 from smojax.dynamics.schemes import SCHEMES, sliding_gains, stability_ratio
 from smojax.dynamics.injection import INJECTIONS
-from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
+from smojax.dynamics.signals import FAULTS
 from smojax.model.system import AssumptionError, Plant, is_observable
 
 HOLDS, FAILS, NOT_CHECKED = "holds", "fails", "not checked"
@@ -919,16 +919,11 @@ def _propose_st(exp: Experiment, dec: Decoupled, dz) -> dict:
                       for k in ("L1", "L2", "F1", "F2"))
     m = (float((F1 @ dec.C11 @ dec.E1).squeeze()), float((F2 @ dec.C22 @ dec.E2).squeeze()))
     fault = exp.cfg.fault
-    g2, _ = FAULTS[fault.kind].bound(_fault_params(fault), exp.cfg.solver.t_final)
+    g2, _ = FAULTS[fault.kind].bound(fault_params(exp.cfg), exp.cfg.solver.t_final)
     floors = rate_floors(float(g2), dec.A11 - L1 @ dec.C11, dec.A22 - L2 @ dec.C22)
     match = disturbance_matching(dec, exp.cfg.disturbance.amplitude)
     rates = track_rates(exp, match, dz.track_rate1, dz.track_rate2, floors, RATE_MARGIN)
     return propose_super_twisting(m, rates)
-
-
-def _fault_params(fault) -> dict:
-    """The fault's numbers of a validated [fault] section, every kind's (`signals.FAULT_DEFAULTS`)."""
-    return {k: getattr(fault, k, v) for k, v in FAULT_DEFAULTS.items()}
 
 
 def check_design(cfg: Config) -> DesignReport:
@@ -998,8 +993,8 @@ def check_design(cfg: Config) -> DesignReport:
     checks += observer_gain_checks(design, dec)
 
     sol, fault = cfg.solver, cfg.fault
-    fault_params = _fault_params(fault)
-    g2, g2_how = FAULTS[fault.kind].bound(fault_params, sol.t_final)
+    fp = fault_params(cfg)
+    g2, g2_how = FAULTS[fault.kind].bound(fp, sol.t_final)
     match = disturbance_matching(dec, cfg.disturbance.amplitude)
     lip = lipschitz_bounds(system, dec, dz.gamma3, dz.gamma4,
                            LipschitzBox(box=dz.box or 10.0, seed=cfg.seed, t_final=sol.t_final))
@@ -1017,7 +1012,7 @@ def check_design(cfg: Config) -> DesignReport:
 
     report.mu = lemma_4_7_values(dec, certs, bounds) or {}
     checks += lemma_4_7_checks(dec, certs, bounds)
-    checks += switching_gain_checks(design, bounds, match, fault.kind, fault_params)
+    checks += switching_gain_checks(design, bounds, match, fault.kind, fp)
     margins = ReachingMargins(delta1=dz.delta1 or 0.0, delta2=dz.delta2 or 0.0, eta1=dz.eta1 or 0.0)
     report.mu.update(reaching_values(design, dec, bounds, margins))
     checks += reaching_checks(design, dec, bounds, margins)

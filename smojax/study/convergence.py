@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from smojax.config import SCHEMA, Config, ConfigError
-from smojax.config.convergence import TOLERANCE, ConvergenceSpec
+from smojax.config.convergence import TOLERANCE, ConvergenceSpec, refined
 from smojax.numerics import float64
 from smojax.config.experiment import Experiment
 from smojax.dynamics.schemes import SCHEMES
@@ -33,45 +33,6 @@ def _metrics(cfg: Config) -> dict:
     with float64():
         m, _ = jax.jit(exp.simulator())(exp.base_params())
     return {k: float(m[k]) for k in CHECKED}
-
-
-def refined(cfg: Config, factor: int) -> Config:
-    """The same study with the integrator's steps `factor` times finer: the one place that says
-    what "the same run at dt/2" means. solver.dt / factor on the uniform grid, and a `solver.dt`
-    dimension of a [sweep] divided likewise (unless it is relative to solver.dt); on the graded grid
-    the first step / factor and `factor` times as many steps per sensor sample (`timegrid`). A
-    sampled observer keeps its Ts: only the plant's integration is refined."""
-    sol = cfg.solver
-    changes = {"solver.dt": sol.dt / factor}
-    if sol.grid == "graded":
-        changes["solver.graded_steps"] = sol.graded_steps * factor
-    if cfg.sweep is not None:
-        sweep = cfg.sweep
-        for sec in ("grid", "random"):
-            table = sweep.get(sec) or {}
-            if "solver.dt" in table:
-                table["solver.dt"] = _finer_spec(table["solver.dt"], factor)
-            elif isinstance(table.get("solver"), dict) and "dt" in table["solver"]:
-                table["solver"]["dt"] = _finer_spec(table["solver"]["dt"], factor)
-        changes["sweep"] = sweep
-    return cfg.with_values(changes)
-
-
-def _finer_spec(spec, factor: int):
-    """A [sweep] dimension of solver.dt with every step divided by `factor` (smojax/config/study.py's forms:
-    a list, {values|choice = [...]}, {linspace|logspace = [lo, hi, n]}, {uniform|log_uniform|normal =
-    [a, b]}); one relative to solver.dt is left as it is (solver.dt itself is refined)."""
-    if isinstance(spec, list):
-        return [v / factor for v in spec]
-    if not isinstance(spec, dict) or spec.get("relative"):
-        return spec
-    out = dict(spec)
-    for kind, args in spec.items():
-        if kind in ("linspace", "logspace") and isinstance(args, list) and len(args) == 3:
-            out[kind] = [args[0] / factor, args[1] / factor, args[2]]
-        elif kind in ("values", "choice", "uniform", "log_uniform", "normal") and isinstance(args, list):
-            out[kind] = [v / factor for v in args]
-    return out
 
 
 def _ratio(a: float, b: float) -> float | None:
@@ -122,9 +83,10 @@ def expected_order(cfg: Config) -> int | None:
     return SCHEMES[cfg.solver.scheme].injection_order
 
 
-def implementation(cfg: dict) -> str:
-    """One sentence: which discrete object computed a study's numbers (for every report's headline)."""
-    obs, sol = cfg.get("observer", {}), cfg.get("solver", {})
+def implementation(saved: dict) -> str:
+    """One sentence: which discrete object computed a study's numbers (for every report's headline),
+    from a results folder's saved config.toml (an older or partial one included)."""
+    obs, sol = saved.get("observer", {}), saved.get("solver", {})
     g = lambda v: "(not recorded)" if v is None else f"{v:g}"  # noqa: E731  (an old or partial config.toml)
     default = lambda sec, key: SCHEMA[sec][key][1]  # noqa: E731  (what the config held when it was written)
     scheme, dt = sol.get("scheme", default("solver", "scheme")), g(sol.get("dt"))
@@ -137,7 +99,7 @@ def implementation(cfg: dict) -> str:
                 f"integrated by {scheme} at dt = {dt} s.")
     if sol.get("grid", default("solver", "grid")) == "graded":
         where = (f"a graded grid of {sol.get('graded_steps')} steps per sensor sample of "
-                 f"{g(cfg.get('noise', {}).get('sample_period'))} s, the first {dt} s")
+                 f"{g(saved.get('noise', {}).get('sample_period'))} s, the first {dt} s")
     else:
         where = f"dt = {dt} s"
     return f"Continuous-time observer, integrated with the plant by {scheme} at {where}."

@@ -15,10 +15,8 @@ from smojax.config.experiment import Experiment
 from smojax.dynamics.sampled import implicit_discretisation
 from smojax.dynamics.schemes import implicit_alternative, sliding_gains, stability_ratio
 from smojax.dynamics.signals import FAULTS
-from smojax.config.study import Study, get_path, parse_study
+from smojax.config.study import DEFAULT_CHUNK, Study, check_chunk, check_dtype, get_path, parse_layout, parse_study
 
-DEFAULT_CHUNK = 512
-DTYPES = ("float64", "float32")
 MAX_SAMPLES = 10**8  # the sample table of a study is held in memory once, when it is assembled
 
 
@@ -74,18 +72,6 @@ def _choose(name, explicit, cfg_value, saved, default, check):
     return None
 
 
-def _check_chunk(name, v):
-    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ConfigError(f"'{name}' = {v!r} must be a positive integer")
-    return v
-
-
-def _check_dtype(name, v):
-    if v not in DTYPES:
-        raise ConfigError(f"'{name}' = {v!r} is not one of {', '.join(DTYPES)}")
-    return v
-
-
 def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, saved: dict | None = None) -> Plan:
     """Validate the config and its [sweep] table; fix chunk size, dtype and the compiled step count.
 
@@ -95,18 +81,16 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     exp = Experiment(cfg)
     exp.design  # system, decoupling, gains: bad input fails here, before anything is written
     cfg = exp.cfg  # with the gains the design synthesized
-    sw = cfg.sweep or {}
     stats = statistics.parse(cfg)
-    study = sensitivity.design(parse_study(cfg, exp.base_params()), stats.sensitivity, sw.get("n_per_point"))
+    study = parse_study(cfg, exp.base_params())
+    lay = parse_layout(cfg)
+    study = sensitivity.design(study, stats.sensitivity, lay.n_per_point)
     check_size(study)
-    saved_sw = (saved or {}).get("sweep", {})
-    cs = _choose("sweep.chunk_size", chunk_size, sw.get("chunk_size"), saved_sw.get("chunk_size"),
-                 DEFAULT_CHUNK, _check_chunk)
+    saved_sw = (saved or {}).get("sweep", {})  # the study.json of the folder resumed
+    cs = _choose("sweep.chunk_size", chunk_size, lay.chunk_size, saved_sw.get("chunk_size"), DEFAULT_CHUNK, check_chunk)
     cs = min(cs, study.n_samples)
-    dt = _choose("sweep.dtype", dtype, sw.get("dtype"), saved_sw.get("dtype"), "float64", _check_dtype)
-    lim = sw.get("chatter_limit")
-    if lim is not None and (isinstance(lim, bool) or not isinstance(lim, (int, float)) or not lim > 0):
-        raise ConfigError(f"'sweep.chatter_limit' = {lim!r} must be a number > 0 (chatter_tv per second)")
+    dt = _choose("sweep.dtype", dtype, lay.dtype, saved_sw.get("dtype"), "float64", check_dtype)
+    lim = lay.chatter_limit
     n_steps = exp.steps_for(study.min_dt(cfg.solver.dt))
     check_measurement_dims(cfg, study)
     conv = convergence_spec.parse(cfg)
@@ -118,7 +102,7 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
         convergence=conv.resolved() if conv is not None else None).items()
         if v is not None}
     given = stats.resolved()  # only the keys the study gives: an older study's saved config stays the same
-    sweep.update({k: v for k, v in given.items() if k in sw})
+    sweep.update({k: v for k, v in given.items() if k in lay.keys})
     return Plan(cfg=cfg.with_values({"sweep": sweep}), exp=exp, study=study, chunk_size=cs, dtype=dt, n_steps=n_steps,
                 max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg.sensor.delay))), convergence=conv,
                 statistics=stats)

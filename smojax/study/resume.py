@@ -99,8 +99,8 @@ def resume_command(out: Path, config=None, sets=(), *, program: str = "smojax", 
     return " ".join([*parts, f"--out {out}", "--resume"])
 
 
-def _canon(cfg: dict) -> str:
-    return json.dumps(results.jsonable(cfg), sort_keys=True)
+def _canon(saved: dict) -> str:
+    return json.dumps(results.jsonable(saved), sort_keys=True)
 
 
 def _diff_keys(a, b, prefix="") -> list[str]:

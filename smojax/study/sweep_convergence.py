@@ -51,7 +51,8 @@ from smojax.engine import store as results
 from smojax.engine.runner import ChunkRunner
 from smojax.study.chunks import Engine, chunk_frame
 from smojax.study.plan import plan
-from smojax.study.convergence import CHECKED, TOLERANCE, median_confidence, refined, subset
+from smojax.config.convergence import TOLERANCE, refined
+from smojax.study.convergence import CHECKED, median_confidence, subset
 
 FACTORS = (2, 4)                  # the refined runs, dt/2 and dt/4 (`convergence.refined`)
 TABLE = "convergence.parquet"
@@ -82,9 +83,7 @@ def _holds(f: Path, samples: np.ndarray) -> bool:
 def refined_plan(p, factor: int, batch: int):
     """The plan of the same study with the step `factor` times finer (`convergence.refined`), its
     chunk size the rerun's batch; the convergence table itself is left out (it is not rerun)."""
-    cfg = refined(p.cfg, factor)
-    cfg = cfg.with_values({"sweep": {k: v for k, v in cfg.sweep.items() if k != "convergence"}})
-    return replace(plan(cfg, p.chunk_size, p.dtype), chunk_size=batch)
+    return replace(plan(refined(p.cfg, factor, rerun=True), p.chunk_size, p.dtype), chunk_size=batch)
 
 
 def runner(p, factor: int, batch: int, devices=None):

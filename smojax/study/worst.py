@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from smojax.config import Config
-from smojax.config.experiment import Experiment
+from smojax.config.experiment import Experiment, fault_params
 from smojax.config.study import _ELEMENT, get_path, set_values
 from smojax.config.worst import SEARCHED_METRICS, WorstSpec, parse_worst
 from smojax.engine import store as results
@@ -78,12 +78,11 @@ def bounds_at(cfg: Config, trace: pd.DataFrame | None = None) -> dict:
     """The paper's bounds at one case: Lemma 4.7's (4.12) ρ₁ > γ₂ and (4.13) ρ₂ > γ₁ + γ₂ as
     `smojax design` states them (γ₂ the fault's bound over the horizon, γ₁ the matched
     disturbance's, Assumption 4.6), and, from a trace, the largest |f_a| against ρ₁."""
-    from smojax.dynamics.signals import FAULT_DEFAULTS, FAULTS
+    from smojax.dynamics.signals import FAULTS
     from smojax.study.checks import Bounds, disturbance_matching, switching_gain_checks
 
     exp = Experiment(cfg)
-    fault = cfg.fault
-    fp = {k: getattr(fault, k, v) for k, v in FAULT_DEFAULTS.items()}
+    fault, fp = cfg.fault, fault_params(cfg)
     g2, how = FAULTS[fault.kind].bound(fp, cfg.solver.t_final)
     match = disturbance_matching(exp.decoupled, cfg.disturbance.amplitude)
     b = Bounds(gamma1=match.gamma1, gamma2=float(g2), gamma3=math.nan, gamma4=math.nan, gamma2_how=how)
