@@ -9,7 +9,7 @@ Public API (the CLI `smojax run | sweep | design | report` is built on it):
   FAULTS, NOISES                                            fault and noise kinds (registries)
   METRICS, MetricSpec                                       the metric table and window
   make_simulator, step, stability_warning                   the scanned step
-  load_config, Experiment                                   experiment files
+  load_config, Config, Experiment                           experiment files: TOML → a typed Config
 
 Importing smojax changes no JAX setting. The CLI runs in float64 (`jax_enable_x64`); a library user
 who wants float64 turns it on, or scopes it with `jax.enable_x64(True)`.
@@ -17,7 +17,7 @@ who wants float64 turns it on, or scopes it with `jax.enable_x64(True)`.
 # The names below are imported on first use (PEP 562), so that `import smojax.config` or the CLI's
 # argument and config checks do not import JAX: a mistyped key is refused at once.
 _LAZY = {
-    "ConfigError": "registry", "load_config": ("config", "load"), "Decoupled": "model.decoupling", "decouple": "model.decoupling",
+    "Config": "config.spec", "ConfigError": "registry", "load_config": ("config", "load"), "Decoupled": "model.decoupling", "decouple": "model.decoupling",
     "example_61": "model.examples", "example_62": "model.examples", "Experiment": "config.experiment", "INJECTIONS": "dynamics.injection",
     "InjectionLaw": "dynamics.injection", "METRICS": "dynamics.metrics", "MetricSpec": "dynamics.metrics", "Design": "dynamics.observer",
     "SCHEMES": "dynamics.schemes", "ButcherTableau": "dynamics.schemes", "Scheme": "dynamics.schemes", "stability_warning": "dynamics.schemes",
@@ -59,7 +59,7 @@ def __dir__():
     return sorted(set(globals()) | set(_LAZY) | {"__version__"})
 
 
-__all__ = ["AssumptionError", "ButcherTableau", "Check", "ConfigError", "Decoupled", "Design", "DesignReport",
+__all__ = ["AssumptionError", "ButcherTableau", "Check", "Config", "ConfigError", "Decoupled", "Design", "DesignReport",
            "Experiment", "FAULTS", "INJECTIONS", "InjectionLaw", "InputLaw", "METRICS", "MetricSpec", "NOISES",
            "PLANTS", "Plant", "PlantError", "SCHEMES", "Scheme", "admissibility", "check_design", "constrained_lyap", "decouple",
            "example_61", "example_62", "invariant_zeros", "linear_system", "load_config", "lyap",
