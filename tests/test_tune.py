@@ -143,7 +143,7 @@ def test_resume_accepts_the_config_it_was_started_with(tmp_path):
     tune_state.start(tmp_path / "t", cfg)
     assert tune_state.check_folder(tmp_path / "t", cfg, resume=True, overwrite=False) is True
     with pytest.raises(ConfigError, match=r"different config \(differs in: seed\)"):
-        tune_state.check_folder(tmp_path / "t", dict(cfg, seed=cfg["seed"] + 1), resume=True, overwrite=False)
+        tune_state.check_folder(tmp_path / "t", cfg.replace(seed=cfg.seed + 1), resume=True, overwrite=False)
 
 
 @pytest.mark.parametrize("extra", [
