@@ -85,6 +85,10 @@ def test_the_typed_config_is_the_dict_it_was_parsed_from():
     d = cfg.to_dict()
     d["solver"]["dt"] = 1.0  # the dict is a copy: the config is unchanged
     assert cfg.solver.dt == 1e-3
+    from smojax.engine import programs
+
+    assert programs._canonical({"cfg": cfg}) == programs._canonical({"cfg": cfg.to_dict()})  # the same cache key
+    assert programs._canonical(cfg) != programs._canonical(cfg.with_values({"solver.dt": 5e-4}))
 
 
 def test_refined_halves_the_step_and_a_dt_dimension():

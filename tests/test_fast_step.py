@@ -85,7 +85,7 @@ def test_only_the_soa_batching_rewrites_the_physics():
     """A study's program: the plant's and the observer's sines as XLA's `sin` by default ("vmap"),
     none left with "soa" (all by polynomial) — from the same simulator."""
     exp = Experiment(load_config(EX61, {"solver.t_final": 0.01, "metrics.t_eval": 0.0, "metrics.t_end": 0.01}))
-    cfg = dict(exp.cfg, sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
+    cfg = exp.cfg.replace(sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}})
     study = parse_study(cfg, exp.base_params())
     names = {}
     for b in BATCHINGS:

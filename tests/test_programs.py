@@ -98,7 +98,7 @@ def test_a_run_and_a_chunk_from_exported_programs_are_bit_for_bit_those_traced(k
 
     cfg = load_config(EX61, {**SHORT, "solver.scheme": "euler"})
     exp = Experiment(cfg)
-    study = parse_study(dict(exp.cfg, sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}}),
+    study = parse_study(exp.cfg.replace(sweep={"random": {"disturbance.phase[0,0]": {"uniform": [0.0, 6.0]}}}),
                         exp.base_params())
     got = {}
     for how, where in (("exported", lambda: kept), ("traced", lambda: None)):
