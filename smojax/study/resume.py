@@ -157,13 +157,14 @@ def check_folder(out: Path, resume: bool, overwrite: bool, state: str = "study.j
     return None
 
 
-def check_same_config(saved: dict, cfg: dict, out: Path, flags: str = "--set/--chunk-size/--dtype") -> None:
+def check_same_config(saved: dict, current: dict, out: Path, flags: str = "--set/--chunk-size/--dtype") -> None:
     """Refuse to resume `out` with a config other than the one it was started with (`saved`, read back
-    from the folder, `read_state`; `cfg` as written there, `for_folder`), naming the keys that differ.
-    Both are compared as `without_other_laws` resolves them (the defaults of other laws left out)."""
-    cfg = without_other_laws(cfg)
-    if _canon(saved) != _canon(cfg):
-        keys = _diff_keys(results.jsonable(saved), results.jsonable(cfg))
+    from the folder, `read_state`; `current`: this run's as written there, `for_folder`), naming the keys
+    that differ. Both are compared as `without_other_laws` resolves them (the defaults of other laws
+    left out)."""
+    current = without_other_laws(current)
+    if _canon(saved) != _canon(current):
+        keys = _diff_keys(results.jsonable(saved), results.jsonable(current))
         raise ConfigError(f"--resume: {out} was started with a different config (differs in: "
                           f"{', '.join(keys)}); resume with the same config and {flags}, or choose a new --out")
 
