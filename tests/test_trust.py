@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from pathlib import Path
 
 import pytest
@@ -423,7 +422,7 @@ def test_a_plant_whose_f_is_not_finite_is_refused_naming_f_and_the_point(tmp_pat
     assert main([*argv, "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: plant 'bad' (") and message in err, err
-    assert f"f (" in err and "bad.py, line 5)" in err and ", e.g. at t = " in err and "[design] box" in err
+    assert "f (" in err and "bad.py, line 5)" in err and ", e.g. at t = " in err and "[design] box" in err
     assert not out.exists()
 
 
