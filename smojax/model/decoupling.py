@@ -186,12 +186,12 @@ def _general_form(m):
     return np.vstack([Nx, M @ C]), np.vstack([N, M])
 
 
-def decouple(system: Plant, method: str = "auto", T=None, S=None, physical=None, disturbance=None,
+def decouple(system: Plant, method: str = "auto", T=None, S=None, params=None, disturbance=None,
              family: "FamilySearch | None" = None) -> Decoupled:
     """Transform (2.1)–(2.2) into (3.9)–(3.10).
 
     Args:
-      system: the plant; its nominal matrices are used unless `physical` is given.
+      system: the plant; its nominal matrices are used unless `params` (its parameters) are given.
       method: "auto" (the family `search`: the paper's (3.7) where it passes, else the general
         construction, else the searched member), "paper", "general", or ignored when T and S are given.
       T, S: a user-given transformation, verified before use.
@@ -201,7 +201,7 @@ def decouple(system: Plant, method: str = "auto", T=None, S=None, physical=None,
       AssumptionError naming Assumption 2.1, Section 3 or Assumption 4.1 when the design cannot work;
       for "auto", a FamilyError whose message is the verdict on the whole family.
     """
-    m = system.matrices(physical)
+    m = system.matrices(params)
     A, C, D = m["A"], m["C"], m["D"]
     n, p, q = A.shape[0], C.shape[0], D.shape[1]
     if not n > p > q:
@@ -213,7 +213,7 @@ def decouple(system: Plant, method: str = "auto", T=None, S=None, physical=None,
         used = "given"
         T, S = np.asarray(T, float), np.asarray(S, float)
     elif method == "auto":
-        fs = family or search(system, physical, disturbance)
+        fs = family or search(system, params, disturbance)
         if fs.member is None:
             raise _search_error(fs)
         mb = fs.member
@@ -505,15 +505,16 @@ def _searched(m, direction):
     return _member_pair(m, K_of(best.x), bases)
 
 
-def search(system: Plant, physical=None, disturbance=None, given=None) -> FamilySearch:
+def search(system: Plant, params=None, disturbance=None, given=None) -> FamilySearch:
     """Search the family of decouplings for one meeting every structural condition (module notes).
 
     Tried in order: the paper's (3.7) where it applies, the general construction, and the searched
     member (`_searched`); the first that passes is chosen, so that a plant the paper's form
     decouples keeps the paper's numbers, and the search's well-conditioned member is used
     otherwise. `given`: a user's (T, S), reported as a member too. `disturbance`: the config's
-    amplitude (q × K), whose direction Assumption 4.6 asks Ē2 to follow."""
-    m = system.matrices(physical)
+    amplitude (q × K), whose direction Assumption 4.6 asks Ē2 to follow. `params`: the plant's
+    parameters (default its nominal ones)."""
+    m = system.matrices(params)
     q, p = m["D"].shape[1], m["C"].shape[0]
     names = system.describe()["states"]
     outs = system.describe()["outputs"]
