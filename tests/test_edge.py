@@ -97,7 +97,7 @@ def test_refined_halves_the_step_and_a_dt_dimension():
     assert half.solver.dt == 5e-4 and half.sweep["grid"]["solver.dt"] == [5e-4, 1e-3]
     assert cfg.sweep["grid"]["solver.dt"] == [1e-3, 2e-3]  # the original is untouched
     assert "convergence" in half.sweep and "convergence" not in refined(cfg, 2, rerun=True).sweep
-    spec = parse_convergence(cfg)
+    spec = parse_convergence(cfg.sweep, cfg.seed)
     assert (spec.fraction, spec.tolerance, spec.seed) == (0.5, 0.1, cfg.seed)
 
 

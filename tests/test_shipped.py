@@ -118,5 +118,5 @@ def test_shipped_experiment_runs_at_a_tiny_size(path, tmp_path):
 
 
 def test_every_kind_of_shipped_file_is_covered():
-    assert {_command(load(p)) for p in SHIPPED} == {"run", "sweep", "tune"}
+    assert {_command(load(p).to_dict()) for p in SHIPPED} == {"run", "sweep", "tune"}
     assert any("compare" in (load(p).get("sweep") or {}) for p in SHIPPED)

@@ -66,7 +66,7 @@ def _samples(n_points=3, n=20, seed=0):
 
 def test_summary_intervals_and_failure_probabilities():
     df = _samples()
-    spec = parse({"sweep": {"limits": {"rms_error": 0.01}, "target_halfwidth": 0.1, "confidence": 0.9}})
+    spec = parse({"limits": {"rms_error": 0.01}, "target_halfwidth": 0.1, "confidence": 0.9})
     out = summarize(df, {"observer.rho1": np.array([1.0, 2.0, 4.0, 8.0])}, spec)
     plain = summarize(df, {"observer.rho1": np.array([1.0, 2.0, 4.0, 8.0])})
     first = list(plain.columns).index("rms_error_mean_lo")
@@ -99,7 +99,7 @@ def test_summary_intervals_and_failure_probabilities():
 ])
 def test_bad_statistics_keys_are_refused(sweep, words):
     with pytest.raises(ConfigError, match=words.replace("(", r"\(").replace(")", r"\)").replace(".", r"\.")):
-        parse({"sweep": sweep})
+        parse(sweep)
 
 
 def test_best_setting_says_whether_it_is_distinguishable_and_on_the_edge():
@@ -128,14 +128,14 @@ def test_convergence_with_n_reruns_a_floor_and_a_stated_confidence():
     """`[sweep] convergence = { n, floor }`: n reruns per grid point; a change below the absolute floor
     counts as none (a large relative change of a negligible error is not integrator-limited); the
     sign test's confidence that a grid point's median change is below the tolerance."""
-    from smojax.study import convergence
+    from smojax.config import convergence
     from smojax.study import sweep_convergence as sc
 
-    spec = convergence.parse({"seed": 1, "sweep": {"convergence": {"n": 5, "floor": 1e-4}}})
+    spec = convergence.parse({"convergence": {"n": 5, "floor": 1e-4}}, seed=1)
     assert spec.per_point(64) == 5 and spec.per_point(3) == 3 and spec.floor == 1e-4
     assert spec.resolved() == {"n": 5, "tolerance": 0.1, "seed": 1, "floor": 1e-4}
     with pytest.raises(ConfigError, match="fraction or n"):
-        convergence.parse({"sweep": {"convergence": {"n": 5, "fraction": 0.1}}})
+        convergence.parse({"convergence": {"n": 5, "fraction": 0.1}})
     rows = {"sample": np.arange(10), "grid_point": np.repeat([0, 1], 5)}
     for m in sc.CHECKED:  # grid point 0: every change 1 %; grid point 1: 30 % of an error of 1e-5
         dt2 = np.where(rows["grid_point"] == 0, 1.0, 1e-5)

@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from smojax.config import ConfigError, load
+from smojax.config.convergence import ConvergenceSpec
 from smojax.study.convergence import CHECKED
 from smojax.study import convergence
 from smojax.engine import store as results
@@ -139,14 +140,14 @@ def test_resume_reuses_the_reruns_and_redoes_a_lost_one(study, tmp_path):
 
 def test_subset_is_seeded_per_grid_point():
     study = lambda n_gp, n: types.SimpleNamespace(n_grid_points=n_gp, n_per_point=n)  # noqa: E731
-    spec = convergence.Spec(fraction=0.05, tolerance=0.1, seed=1)
+    spec = ConvergenceSpec(fraction=0.05, tolerance=0.1, seed=1)
     s = convergence.subset(spec, study(5, 64))
     assert len(s) == 5 * 4 and np.array_equal(s, np.sort(s))  # ceil(0.05 × 64) = 4 per grid point
     assert (np.bincount(s // 64) == 4).all()
     assert np.array_equal(convergence.subset(spec, study(2, 64)), s[:8])  # a grid point's subset: not the grid's size
-    assert not np.array_equal(convergence.subset(convergence.Spec(0.05, 0.1, 2), study(5, 64)), s)
-    assert len(convergence.subset(convergence.Spec(0.01, 0.1, 1), study(3, 7))) == 3  # at least one per grid point
-    assert len(convergence.subset(convergence.Spec(0.1, 0.1, 1), study(1, 30))) == 3  # 0.1 × 30 is 3, not 4
+    assert not np.array_equal(convergence.subset(ConvergenceSpec(0.05, 0.1, 2), study(5, 64)), s)
+    assert len(convergence.subset(ConvergenceSpec(0.01, 0.1, 1), study(3, 7))) == 3  # at least one per grid point
+    assert len(convergence.subset(ConvergenceSpec(0.1, 0.1, 1), study(1, 30))) == 3  # 0.1 × 30 is 3, not 4
 
 
 @pytest.mark.parametrize("conv,message", [

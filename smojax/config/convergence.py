@@ -4,6 +4,7 @@ and the tolerance their changes are held to."""
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from smojax.config.spec import Config
@@ -45,9 +46,10 @@ def _number(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
-def parse(cfg: Config) -> ConvergenceSpec | None:
-    """The `sweep.convergence` table of `cfg`, validated (None when the study has none)."""
-    raw = (cfg.sweep or {}).get("convergence")
+def parse(sweep: Mapping | None, seed: int = 0) -> ConvergenceSpec | None:
+    """The `convergence` table of a [sweep] table (a Config's: `cfg.sweep, cfg.seed`), validated (None
+    when the study has none)."""
+    raw = (sweep or {}).get("convergence")
     if raw is None:
         return None
     if not isinstance(raw, dict):
@@ -72,7 +74,7 @@ def parse(cfg: Config) -> ConvergenceSpec | None:
     if not _number(tol) or not tol > 0:
         raise ConfigError(f"'sweep.convergence.tolerance' = {tol!r} must be a number > 0 (the relative change "
                           "from dt to dt/2 below which a metric counts as converged; 0.1 = 10 %)")
-    seed = raw.get("seed", cfg.seed)
+    seed = raw.get("seed", seed)
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"'sweep.convergence.seed' = {seed!r} must be an integer")
     return ConvergenceSpec(fraction=None if f is None else float(f), tolerance=float(tol), seed=seed, n=n, floor=float(floor))

@@ -18,7 +18,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from smojax.config import Config, ConfigError
+from collections.abc import Mapping
+
+from smojax.config import ConfigError
 from smojax.dynamics.metrics import FLOAT_METRICS
 from smojax.registry import check_keys
 
@@ -64,9 +66,10 @@ def _int(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, int)
 
 
-def parse(cfg: Config) -> Statistics:
-    """The confidence, limits, target_halfwidth and sensitivity of the [sweep] table (defaults where absent)."""
-    sw = cfg.sweep or {}
+def parse(sweep: Mapping | None, seed: int = 0) -> Statistics:
+    """The confidence, limits, target_halfwidth and sensitivity of a [sweep] table (defaults where
+    absent): a Config's (`cfg.sweep, cfg.seed`), or a results folder's saved one (the report's)."""
+    sw = sweep or {}
     conf = sw.get("confidence", DEFAULT_CONFIDENCE)
     if not _number(conf) or not 0.5 <= conf < 1:
         raise ConfigError(f"'sweep.confidence' = {conf!r} must be a number in [0.5, 1), e.g. 0.95 (the probability "
@@ -86,7 +89,7 @@ def parse(cfg: Config) -> Statistics:
                           "a failure probability's interval, e.g. 0.05 for ±5 percentage points")
     return Statistics(confidence=float(conf), limits=tuple((k, float(v)) for k, v in raw.items()),
                       target_halfwidth=None if half is None else float(half),
-                      sensitivity=_sensitivity(sw.get("sensitivity"), cfg.seed))
+                      sensitivity=_sensitivity(sw.get("sensitivity"), seed))
 
 
 def _sensitivity(raw, seed) -> Sensitivity | None:

@@ -126,7 +126,7 @@ def study_statistics(f: Folder) -> Statistics:
     """The folder's [sweep] confidence, limits, target_halfwidth (`config.statistics.parse`); where its
     config.toml gives them wrongly, the defaults, with a note."""
     try:
-        return parse_statistics(f.cfg or {})
+        return parse_statistics((f.cfg or {}).get("sweep"), (f.cfg or {}).get("seed", 0))
     except ConfigError as exc:
         f.notes.append(f"config.toml: {exc}; the intervals are at the default confidence, without limits.")
         return Statistics()

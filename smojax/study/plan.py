@@ -81,7 +81,7 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     exp = Experiment(cfg)
     exp.design  # system, decoupling, gains: bad input fails here, before anything is written
     cfg = exp.cfg  # with the gains the design synthesized
-    stats = statistics.parse(cfg)
+    stats = statistics.parse(cfg.sweep, cfg.seed)
     study = parse_study(cfg, exp.base_params())
     lay = parse_layout(cfg)
     study = sensitivity.design(study, stats.sensitivity, lay.n_per_point)
@@ -93,7 +93,7 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     lim = lay.chatter_limit
     n_steps = exp.steps_for(study.min_dt(cfg.solver.dt))
     check_measurement_dims(cfg, study)
-    conv = convergence_spec.parse(cfg)
+    conv = convergence_spec.parse(cfg.sweep, cfg.seed)
     if conv is not None:
         convergence.check_noise(cfg, study, exp.base_params(), convergence.subset(conv, study))
     sweep = {k: v for k, v in dict(
