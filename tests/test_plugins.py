@@ -159,7 +159,7 @@ def test_sweep_over_the_plugin_parameter_and_resume(folder, reference):
     assert main(["sweep", str(folder / "study.toml"), "--out", str(out), "--resume"]) == 0
     pd.testing.assert_frame_equal(pd.read_parquet(out / "samples.parquet"), reference, check_exact=True)
     # the folder's config.toml names the plugin relative to the folder: read from there, the same file
-    assert load(out / "config.toml")["plugins"] == [str(folder / "laws" / "my_law.py")]
+    assert load(out / "config.toml").plugins == [str(folder / "laws" / "my_law.py")]
 
 
 def test_a_registered_law_stays_out_of_other_configs(folder, tmp_path):

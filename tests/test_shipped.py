@@ -119,4 +119,4 @@ def test_shipped_experiment_runs_at_a_tiny_size(path, tmp_path):
 
 def test_every_kind_of_shipped_file_is_covered():
     assert {_command(load(p).to_dict()) for p in SHIPPED} == {"run", "sweep", "tune"}
-    assert any("compare" in (load(p).get("sweep") or {}) for p in SHIPPED)
+    assert any("compare" in (load(p).sweep or {}) for p in SHIPPED)

@@ -51,6 +51,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from smojax.config import SCHEMA, Config, ConfigError, rule_text
+from smojax.config.convergence import ConvergenceSpec, parse as parse_convergence
+from smojax.config.statistics import Statistics, parse as parse_statistics
 from smojax.registry import check_keys
 from smojax.config.experiment import PARAM_PATHS, sample_key
 
@@ -479,14 +481,16 @@ DTYPES = ("float64", "float32")
 @dataclass(frozen=True)
 class Layout:
     """What [sweep] says besides its dimensions, as given (None: not given): samples per grid point,
-    samples per compiled batch, dtype, the report's chatter limit, and the table's keys (those a
-    saved config records again)."""
+    samples per compiled batch, dtype, the report's chatter limit, the table's keys (those a saved
+    config records again), its statistics (confidence, limits, …) and its convergence reruns."""
 
     n_per_point: int | None
     chunk_size: int | None
     dtype: str | None
     chatter_limit: float | None
     keys: tuple
+    statistics: Statistics
+    convergence: ConvergenceSpec | None
 
 
 def check_chunk(name: str, v):
@@ -503,10 +507,12 @@ def check_dtype(name: str, v):
 
 def parse_layout(cfg: Config) -> Layout:
     """The [sweep] table's n_per_point, chunk_size, dtype and chatter_limit, each checked where given
-    (`parse_study` checks n_per_point and chatter_limit with the dimensions)."""
+    (`parse_study` checks n_per_point and chatter_limit with the dimensions), its statistics
+    (`config.statistics`) and its convergence table (`config.convergence`)."""
     sw = cfg.sweep or {}
+    stats = parse_statistics(sw, cfg.seed)
     cs, dt = sw.get("chunk_size"), sw.get("dtype")
     return Layout(n_per_point=sw.get("n_per_point"), chunk_size=None if cs is None else check_chunk("sweep.chunk_size", cs),
                   dtype=None if dt is None else check_dtype("sweep.dtype", dt), chatter_limit=sw.get("chatter_limit"),
-                  keys=tuple(sw))
+                  keys=tuple(sw), statistics=stats, convergence=parse_convergence(sw, cfg.seed))
 

@@ -1028,13 +1028,14 @@ def check_design(cfg: Config) -> DesignReport:
     return report
 
 
-def admissibility(cfg: Config, force: bool = False, stream=sys.stderr) -> DesignReport:
+def admissibility(cfg: Config, force: bool = False, stream=None) -> DesignReport:
     """Refuse an inadmissible design before `smojax run`/`sweep` (see the module docstring).
 
     Raises AssumptionError listing the failing checks, unless force: then it warns and returns.
     The pre-run warnings (`DesignReport.prerun_warnings`: failed sufficient conditions, the
     step-size / noise warning) are printed; the workflows record them in meta.json.
     """
+    stream = sys.stderr if stream is None else stream  # the stderr of the call, not of the import
     report = check_design(cfg)
     if not report.admissible:
         why = "; ".join(f"{c.name}: {c.detail}" for c in report.failures)

@@ -103,10 +103,10 @@ def combine(spec: CompareSpec, sweeps: dict) -> tuple[pd.DataFrame, pd.DataFrame
 
 def run_compare(cfg: Config, out: Path, resume: bool = False, overwrite: bool = False, chunk_size: int | None = None,
                 dtype: str | None = None, resume_command: str | None = None, progress: bool = True,
-                stream=sys.stderr, warnings: list[str] | None = None) -> CompareResult:
+                stream=None, warnings: list[str] | None = None) -> CompareResult:
     """Run (or finish, with `resume`) every law's study of the comparison `cfg` into `out`, then
     write the stacked tables. In a multi-process run every process calls this; process 0 writes."""
-    out = Path(out)
+    out, stream = Path(out), sys.stderr if stream is None else stream  # the stderr of the call, not of the import
     spec = parse_compare(cfg)
     laws = spec.variants
     for law_cfg in laws.values():  # every variant's study checked (`plan`) before anything is written or run

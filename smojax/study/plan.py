@@ -10,7 +10,7 @@ import numpy as np
 
 from smojax.study import convergence, memory, sensitivity
 from smojax.config import Config, ConfigError, statistics
-from smojax.config import convergence as convergence_spec
+from smojax.config.convergence import ConvergenceSpec
 from smojax.config.experiment import Experiment
 from smojax.dynamics.sampled import implicit_discretisation
 from smojax.dynamics.schemes import implicit_alternative, sliding_gains, stability_ratio
@@ -50,7 +50,7 @@ class Plan:
     dtype: str
     n_steps: int
     max_delay: int = 0  # the largest sensor.delay of any sample: the length of the compiled delay buffer
-    convergence: convergence_spec.ConvergenceSpec | None = None  # [sweep] convergence: the rerun at dt/2, dt/4
+    convergence: ConvergenceSpec | None = None  # [sweep] convergence: the rerun at dt/2, dt/4
     statistics: statistics.Statistics = statistics.Statistics()  # [sweep] confidence, limits, …
 
     @property
@@ -81,10 +81,9 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     exp = Experiment(cfg)
     exp.design  # system, decoupling, gains: bad input fails here, before anything is written
     cfg = exp.cfg  # with the gains the design synthesized
-    stats = statistics.parse(cfg.sweep, cfg.seed)
-    study = parse_study(cfg, exp.base_params())
     lay = parse_layout(cfg)
-    study = sensitivity.design(study, stats.sensitivity, lay.n_per_point)
+    stats, conv = lay.statistics, lay.convergence
+    study = sensitivity.design(parse_study(cfg, exp.base_params()), stats.sensitivity, lay.n_per_point)
     check_size(study)
     saved_sw = (saved or {}).get("sweep", {})  # the study.json of the folder resumed
     cs = _choose("sweep.chunk_size", chunk_size, lay.chunk_size, saved_sw.get("chunk_size"), DEFAULT_CHUNK, check_chunk)
@@ -93,7 +92,6 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     lim = lay.chatter_limit
     n_steps = exp.steps_for(study.min_dt(cfg.solver.dt))
     check_measurement_dims(cfg, study)
-    conv = convergence_spec.parse(cfg.sweep, cfg.seed)
     if conv is not None:
         convergence.check_noise(cfg, study, exp.base_params(), convergence.subset(conv, study))
     sweep = {k: v for k, v in dict(

@@ -104,10 +104,11 @@ def prepare(cfg: Config) -> tuple[Experiment, WorstSpec]:
     return exp, parse_worst(exp.cfg, exp.base_params())
 
 
-def worst(cfg: Config, out: Path | None, overwrite: bool = False, progress: bool = True, stream=sys.stderr,
+def worst(cfg: Config, out: Path | None, overwrite: bool = False, progress: bool = True, stream=None,
           finish: Callable[[Path], object] | None = None) -> dict:
     """Search the worst case of the [worst] table, with its random-search baseline; write the results
     folder `out` (and what `finish(folder)` adds: the CLI's report) unless it is None."""
+    stream = sys.stderr if stream is None else stream  # the stderr of the call, not of the import
     exp, spec = prepare(cfg)
     cfg, base = exp.cfg, exp.base_params()
     if out is not None:
