@@ -49,7 +49,7 @@ def worker(devices: int, n: int, t_final: float, cache: str) -> dict:
     use_compilation_cache(cache)
     over = study(n, t_final)
     sweep = over.pop("sweep")
-    cfg = dict(load(BASE, overrides=over), sweep=sweep)
+    cfg = load(BASE, overrides=over).replace(sweep=sweep)
     with float64():
         p = plan(cfg)
         e = Engine(p)

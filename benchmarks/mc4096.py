@@ -299,7 +299,7 @@ def write_workload(path: Path, n: int) -> None:
     e = Experiment(cfg)
     m = e.system.matrices()
     d, g = e.decoupled, e.design
-    c = cfg
+    c = cfg.to_dict()  # the resolved dict, as the workload file records it
     M = dict(A=m["A"], B=m["B"], C=m["C"], D=m["D"], E=m["E"], T=d.T, Tinv=d.Tinv, S=d.S, A11=d.A11, A12=d.A12,
              A21=d.A21, A22=d.A22, B1=d.B1, B2=d.B2, E1=d.E1, E2=d.E2, C11=d.C11, C22=d.C22, L1=g.L1, L2=g.L2,
              F1=g.F1, F2=g.F2, rho1=g.rho1, rho2=g.rho2, delta3=g.delta3, delta4=g.delta4, K=c["input"]["K"],
