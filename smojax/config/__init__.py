@@ -481,16 +481,10 @@ def validate(raw: Mapping | Config, base: str | Path | None = None) -> Config:
         check.registry()[value]  # an unregistered name: ConfigError with the registered names
     _drop_other_laws(out["observer"], defaulted)
     _resolve_model(out["system"], base)
-    return as_config(out)
+    return Config.from_dict(out, TYPED, FREE)
 
 
 TYPED = tuple(s for s in _STATIC if s and s not in FREE)  # the sections a Config holds as objects
-
-
-def as_config(resolved: Mapping) -> Config:
-    """A resolved config dict (what `validate` checked, or a results folder's saved one read back by
-    smojax itself) as a `Config`."""
-    return Config.from_dict(resolved, TYPED, FREE)
 
 
 def without_other_laws(cfg: dict) -> dict:

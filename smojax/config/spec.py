@@ -82,10 +82,6 @@ class Config:
     def __repr__(self):
         return f"Config(name={self._top.get('name')!r})"
 
-    def has(self, section: str) -> bool:
-        """Whether the free table `section` ([sweep], [tune], [worst]) is present."""
-        return section in self._free
-
     def value(self, key: str):
         """The value of a dotted key: "solver.dt", "plant.physical.c" (None where a table lacks it),
         "seed"."""
