@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from smojax.config import Config, load, to_toml, validate
+from smojax.config.spec import FREE
 from smojax.config.compare import parse_compare
 from smojax.config.convergence import parse as parse_convergence, refined
 
@@ -16,7 +17,6 @@ EX61 = "experiments/paper/ex61_fault1.toml"
 # The edge itself, and the reports, which read a results folder's saved config.toml (a file, not a
 # Config: a report never imports the user's plugins, so it cannot validate one).
 EDGE = ("config", "report")
-FREE = ("sweep", "tune", "worst")
 
 
 def _below_the_edge():
@@ -71,6 +71,8 @@ def test_a_config_is_typed_frozen_and_derived_not_edited():
     assert (half.solver.dt, cfg.solver.dt) == (5e-4, 1e-3) and half.system.physical == {"a": 0.3}
     with pytest.raises(KeyError, match="no key 'dtt'"):
         cfg.with_values({"solver.dtt": 1.0})
+    with pytest.raises(KeyError, match="no key or section 'nmae'"):
+        cfg.replace(nmae="x")
     assert cfg.sweep is None and cfg.replace(sweep={"n_per_point": 2}).sweep == {"n_per_point": 2}
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from smojax.config import plugins as _plugins
-from smojax.config.spec import Config
+from smojax.config.spec import FREE, Config
 from smojax.model import paper
 from smojax.registry import ConfigError, Param, Registry
 
@@ -198,7 +198,6 @@ _STATIC: dict[str, dict[str, tuple]] = {
     "tune": {"*": ("any", None, None)},   # validated by smojax.study.tune
     "worst": {"*": ("any", None, None)},  # validated by smojax.config.worst
 }
-FREE = ("sweep", "tune", "worst")  # sections whose tables their own modules validate
 
 
 def _entry(p: Param) -> tuple:
@@ -481,7 +480,7 @@ def validate(raw: Mapping | Config, base: str | Path | None = None) -> Config:
         check.registry()[value]  # an unregistered name: ConfigError with the registered names
     _drop_other_laws(out["observer"], defaulted)
     _resolve_model(out["system"], base)
-    return Config.from_dict(out, TYPED, FREE)
+    return Config.from_dict(out, TYPED)
 
 
 TYPED = tuple(s for s in _STATIC if s and s not in FREE)  # the sections a Config holds as objects

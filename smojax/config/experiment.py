@@ -8,6 +8,7 @@ registered injection laws declare (`observer.<name>` → params["design"].law_pa
 from __future__ import annotations
 
 from collections.abc import Mapping
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -133,7 +134,7 @@ def check_measurement(cfg: Config, system: Plant) -> None:
 
 def build_design(cfg: Config, gains: dict | None = None) -> Design:
     """The observer's Design from [observer]; `gains` (L1 L2 F1 F2) fill what the config leaves out."""
-    o = cfg.to_dict()["observer"]
+    o = dataclasses.asdict(cfg.observer)
     for k, v in (gains or {}).items():
         if o[k] is None:
             o[k] = v

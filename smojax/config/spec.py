@@ -19,6 +19,9 @@ from dataclasses import fields, make_dataclass, replace
 from typing import Any
 
 
+FREE = ("sweep", "tune", "worst")  # the free tables: each parsed into its spec by its own module
+
+
 @functools.lru_cache(maxsize=None)
 def section_class(section: str, keys: tuple[str, ...]) -> type:
     """The frozen dataclass of one [section] holding `keys` (their order is the TOML's)."""
@@ -52,11 +55,10 @@ class Config:
         object.__setattr__(self, "_free", {k: copy.deepcopy(v) for k, v in free.items()})
 
     @classmethod
-    def from_dict(cls, d: Mapping, sections, free) -> "Config":
-        """From the dict `validate` resolves: `sections` are the names of the typed tables, `free`
-        those of the free ones."""
-        return cls({k: v for k, v in d.items() if k not in sections and k not in free},
-                   {s: d[s] for s in sections if s in d}, {k: d[k] for k in free if k in d})
+    def from_dict(cls, d: Mapping, sections) -> "Config":
+        """From the dict `validate` resolves: `sections` are the names of the typed tables."""
+        return cls({k: v for k, v in d.items() if k not in sections and k not in FREE},
+                   {s: d[s] for s in sections if s in d}, {k: d[k] for k in FREE if k in d})
 
     def __getattr__(self, name):
         for part in (self._sections, self._top):
@@ -64,7 +66,7 @@ class Config:
                 return part[name]
         if name in self._free:  # a copy: the caller may not change this config through it
             return copy.deepcopy(self._free[name])
-        if name in ("sweep", "tune", "worst"):
+        if name in FREE:
             return None
         raise AttributeError(f"a Config has no key or section {name!r}")
 
@@ -116,15 +118,17 @@ class Config:
                 sections[section] = replace(old, **{head: value})
             elif sub:
                 raise KeyError(f"no section [{section}] for {key!r}")
-            elif section in ("sweep", "tune", "worst"):
+            elif section in FREE:
                 if value is None:
                     free.pop(section, None)
                 else:
                     free[section] = copy.deepcopy(dict(value))
             elif section in sections:
                 sections[section] = _section(section, value)
-            else:
+            elif key in top:
                 top[key] = value
+            else:
+                raise KeyError(f"a Config has no key or section {key!r}")
         new = object.__new__(Config)
         for k, v in (("_top", top), ("_sections", sections), ("_free", free)):
             object.__setattr__(new, k, v)

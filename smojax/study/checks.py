@@ -36,7 +36,6 @@ import json
 import math
 import sys
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -109,7 +108,7 @@ class DesignReport:
     sensors: list = field(default_factory=list)   # output sets tried where no decoupling works (`sensor_sets`)
     super_twisting: dict = field(default_factory=dict)  # proposed k1, k2 where the config leaves them out
     step_warning: str | None = None  # the step-size / noise warning of the run (`Experiment.warning`)
-    config: Any = None  # the checked Config with what the design filled in (synthesized gains, proposed k1, k2)
+    config: Config | None = None  # the checked Config with what the design filled in (synthesized gains, proposed k1, k2)
 
     @property
     def failures(self) -> list:
