@@ -17,6 +17,10 @@ import numpy as np  # noqa: E402
 
 FIGSIZE = (6.4, 2.5)
 DPI = 90
+# zlib level of the PNGs: 6 encodes a run's nine figures in 0.12 s of CPU against 0.28 s for
+# `optimize=True` (level 9), for 6 % more bytes (124 against 117 KiB), measured on Example 6.1's run figures
+PNG_LEVEL = 6
+PAD = 3 / 72  # inches around the axes' decorations: constrained layout's w_pad and h_pad
 TRUE = dict(color="0.15", lw=1.1, ls="-")      # the paper: solid for the true signal …
 ESTIMATE = dict(color="tab:red", lw=1.3, ls=":")  # … dotted for its estimate
 ERROR = dict(color="tab:blue", lw=0.9)
@@ -50,7 +54,7 @@ def save_png(fig, path, dpi: int = DPI, colors: int = 256, close: bool = True) -
         plt.close(fig)
     im = Image.frombuffer("RGBA", size, buf.getbuffer(), "raw", "RGBA", 0, 1)
     im = im.convert("RGB").quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
-    im.save(path, format="PNG", optimize=True)
+    im.save(path, format="PNG", compress_level=PNG_LEVEL)
     return path
 
 
@@ -175,9 +179,12 @@ def run_figure(fig, name: str, df, outdir: Path, band: float, title: str = "", *
     """Draw the run figure `name` (of `run_figure_names`) on `fig`, cleared first (None: this
     process's own figure, kept from one call to the next), and write it as PNG into `outdir`."""
     if fig is None:
-        fig = _kept_figure()
+        fig = _kept_figure(dpi)
+    position = fig.axes[0].get_position() if fig.axes else None  # the last figure's: `fit` starts there
     fig.clear()
     ax = fig.add_subplot()
+    if position is not None:
+        ax.set_position(position)
     if name.startswith("state_x"):
         plot_state(df, int(name[len("state_x"):-4]), ax=ax, names=names, units=units)
     elif name.startswith("state_error_x"):
@@ -192,6 +199,8 @@ def run_figure(fig, name: str, df, outdir: Path, band: float, title: str = "", *
         raise ValueError(f"no run figure {name!r} (known: {', '.join(run_figure_names(df))})")
     if title:
         fig.suptitle(title, fontsize=8, x=0.01, ha="left", color="0.4")
+    fig.set_dpi(dpi)
+    fit(fig)
     save_png(fig, Path(outdir) / name, dpi=dpi, close=False)
     return name
 
@@ -199,10 +208,45 @@ def run_figure(fig, name: str, df, outdir: Path, band: float, title: str = "", *
 _KEPT = []  # a worker's one figure (`run_figure`), cleared for each PNG
 
 
-def _kept_figure():
+def _run_canvas(dpi: int = DPI):
+    """The figure a run's PNGs are drawn on: at the PNGs' dpi (text extents are cached per dpi) and
+    with no layout engine: `fit` places its axes."""
+    return plt.figure(figsize=FIGSIZE, dpi=dpi)
+
+
+def _kept_figure(dpi: int = DPI):
     if not _KEPT:
-        _KEPT.append(plt.figure(figsize=FIGSIZE, layout="constrained"))
+        _KEPT.append(_run_canvas(dpi))
     return _KEPT[0]
+
+
+def fit(fig) -> None:
+    """Place the one axes of `fig` as constrained layout would: its decorations (tick labels, axis
+    labels, title, legend) `PAD` inside the figure's edges, and the suptitle above them.
+
+    The same positions as matplotlib's constrained layout to 0.1 px for a run's figures, in one
+    measurement instead of its two passes and the extra draw `savefig` makes for a layout engine:
+    the nine figures of Example 6.1 take 1.45 s of CPU against 1.7 s. The axes start where the last
+    figure's ended, so one measurement mostly suffices; it is repeated where the ticks (which depend
+    on the axes' size) change with the move, so the place found does not depend on where it started."""
+    (ax,) = fig.axes
+    renderer = fig.canvas.get_renderer()
+    to_fig = fig.transFigure.inverted().transform_bbox
+    w, h = fig.get_size_inches()
+    wp, hp = PAD / w, PAD / h
+    top = 0.0
+    if fig._suptitle is not None:
+        fig._suptitle.set_y(1 - hp)
+        top = to_fig(fig._suptitle.get_tightbbox(renderer)).height + 2 * hp
+    ticks = lambda: (tuple(ax.xaxis.get_majorticklocs()), tuple(ax.yaxis.get_majorticklocs()))  # noqa: E731
+    for _ in range(3):  # the ticks depend on the axes' size: measure again until they stay the same
+        measured = ticks()
+        pos, deco = ax.get_position(), to_fig(ax.get_tightbbox(renderer, for_layout_only=True))
+        left, right = pos.x0 - deco.x0 + wp, deco.x1 - pos.x1 + wp
+        bottom, above = pos.y0 - deco.y0 + hp, deco.y1 - pos.y1 + hp
+        ax.set_position([left, bottom, 1 - right - left, 1 - top - above - bottom])
+        if ticks() == measured:  # the same decorations where the axes now are: this is their place
+            break
 
 
 def warm_up() -> None:
@@ -210,7 +254,7 @@ def warm_up() -> None:
     process has its fonts, mathtext parser and text caches loaded before its first real figure: in
     a report's worker (`pool`), while the command is still computing."""
     t = np.linspace(0.0, 1.0, 50)
-    fig = plt.figure(figsize=FIGSIZE, layout="constrained")
+    fig = _kept_figure()
     try:
         ax = fig.add_subplot()
         ax.plot(t, np.sin(t), **TRUE, label="$x_{1}$")
@@ -219,9 +263,10 @@ def warm_up() -> None:
         ax.set(xlabel="time t [s]", ylabel="$\\hat f_a - f_a$", title="$\\sigma_1 = F_1(\\hat v_1 - v_1)$")
         ax.legend(loc="best")
         fig.suptitle("warm-up", fontsize=8, x=0.01, ha="left", color="0.4")
+        fit(fig)
         save_png(fig, io.BytesIO(), close=False)
     finally:
-        plt.close(fig)
+        fig.clear()
 
 
 def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | None = None,
@@ -240,7 +285,7 @@ def run_figures(df, outdir: Path, band: float, title: str = "", *, t0: float | N
 
     files = run_figure_names(df)
     kw = dict(t0=t0, window=window, names=names, units=units, dpi=dpi)
-    fig = None if pool.running() else plt.figure(figsize=FIGSIZE, layout="constrained")
+    fig = None if pool.running() else _run_canvas(dpi)
     try:
         jobs = [pool.submit(run_figure, fig, name, df, Path(outdir), band, title, **kw) for name in files]
         for job in jobs:
