@@ -149,3 +149,18 @@ def test_the_lipschitz_jacobian_is_kept_only_for_a_named_function():
 
     assert _kept_name(EXAMPLE_6_1.replace(f=closure)) is None
     assert _kept_name(EXAMPLE_6_1.replace(f=None)) is None
+
+
+def test_the_lipschitz_estimate_is_kept_and_computed_again_for_another_box(kept, monkeypatch):
+    """The estimate read back is the one computed; a changed input (the box) computes it again."""
+    from smojax.model.decoupling import decouple
+    from smojax.model.examples import EXAMPLE_6_1
+    from smojax.study import checks
+
+    dec = decouple(EXAMPLE_6_1)
+    first = checks.lipschitz_estimate(EXAMPLE_6_1, dec, 10.0, samples=64)
+    assert len(list(kept.glob("*.json"))) == 1
+    monkeypatch.setattr(checks, "_fbar_jacobians", lambda *a: pytest.fail("computed, not read back"))
+    assert checks.lipschitz_estimate(EXAMPLE_6_1, dec, 10.0, samples=64) == first
+    with pytest.raises(pytest.fail.Exception):
+        checks.lipschitz_estimate(EXAMPLE_6_1, dec, 5.0, samples=64)

@@ -209,6 +209,31 @@ def compile_program(fn: Callable, args: tuple, *, key, in_shardings=None, out_sh
     return call
 
 
+def kept_value(key, compute: Callable[[], list]) -> list:
+    """`compute()`, a short list of numbers determined by `key` and the program it runs, kept in
+    `folder()` as JSON under the program key of `key` (so a changed smojax or user source, JAX
+    version, x64 flag or device set computes it again); computed each time where the cache is off.
+    For a design-time result whose program costs more to load than it takes to run."""
+    where = folder()
+    if where is None or jax.process_count() > 1:
+        return compute()
+    path = where / f"{program_key(key, None, [], [], jax.devices())}.json"
+    try:
+        return json.loads(path.read_text())["value"]
+    except (OSError, ValueError, KeyError, TypeError):  # absent, truncated or foreign: computed again
+        pass
+    value = [float(v) for v in compute()]
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+        with os.fdopen(fd, "w") as f:
+            json.dump({"key": _canonical(key), "value": value}, f)
+        os.replace(tmp, path)  # atomically: a concurrent run reads the old file or the new one
+    except OSError:
+        pass
+    return value
+
+
 class jit:
     """`jax.jit(fn)` whose programs are kept across runs (`compile_program`): one per structure,
     shapes and dtypes of the arguments it is called with, compiled on the first such call."""

@@ -276,13 +276,26 @@ def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, 
     U = rng.uniform(-box, box, (samples, nu))
     t = rng.uniform(0.0, t_final, samples)
     params = {k: jnp.asarray(v) for k, v in m["params"].items()}
-    J, F = (np.asarray(a) for a in _fbar_jacobians(system, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
-                                                   params, Z, U, t))  # (samples, n, n), (samples, n)
-    Tinv = np.asarray(dec.Tinv)
-    _refuse_non_finite(system, J, F @ Tinv.T, Z @ Tinv.T, U, t, box)  # f and x in the plant's coordinates
-    n1 = dec.n1
-    g3 = float(np.max(np.linalg.norm(J[:, :n1, :], ord=2, axis=(1, 2))))
-    g4 = float(np.max(np.linalg.norm(J[:, n1:, :], ord=2, axis=(1, 2))))
+
+    def estimate():
+        J, F = (np.asarray(a) for a in _fbar_jacobians(system, jnp.asarray(dec.T), jnp.asarray(dec.Tinv),
+                                                       params, Z, U, t))  # (samples, n, n), (samples, n)
+        Tinv = np.asarray(dec.Tinv)
+        _refuse_non_finite(system, J, F @ Tinv.T, Z @ Tinv.T, U, t, box)  # f and x in the plant's coordinates
+        n1 = dec.n1
+        return (float(np.max(np.linalg.norm(J[:, :n1, :], ord=2, axis=(1, 2)))),
+                float(np.max(np.linalg.norm(J[:, n1:, :], ord=2, axis=(1, 2)))))
+
+    kept = _kept_name(system)
+    if kept is None:
+        return estimate()
+    from smojax.engine import programs
+
+    # Kept across runs: loading the Jacobian's program costs 0.25-0.35 s of a warm `design`, running it ~0.01 s.
+    key = dict(program="lipschitz estimate", f=kept, T=np.asarray(dec.T), Tinv=np.asarray(dec.Tinv), n1=dec.n1,
+               params={k: np.asarray(v) for k, v in m["params"].items()}, box=float(box), samples=samples,
+               seed=seed, t_final=float(t_final), n=n, nu=nu)
+    g3, g4 = programs.kept_value(key, estimate)
     return g3, g4
 
 
