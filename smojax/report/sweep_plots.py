@@ -165,8 +165,8 @@ def heatmap(summary: pd.DataFrame, x: str, y: str | None, value: str, *, ax=None
             else:
                 ax.text(xs[c], ys[r], "n/a", ha="center", va="center", fontsize=6, color="0.4", in_layout=False)
     if converged is not None and converged in df:
-        bad = df.assign(_bad=~df[converged].astype("boolean").fillna(True).astype(bool)).pivot_table(
-            index=yk, columns=x, values="_bad", aggfunc="max").astype(float)
+        flags = pd.DataFrame({yk: df[yk], x: df[x], "_bad": ~df[converged].astype("boolean").fillna(True).astype(bool)})
+        bad = flags.pivot_table(index=yk, columns=x, values="_bad", aggfunc="max").astype(float)
         bad = bad.reindex(index=piv.index, columns=piv.columns).fillna(0).to_numpy() > 0
         ex, ey = _edges(xs, xsc), _edges(ys, ysc)
         cm, vals = plt.get_cmap(cmap), piv.to_numpy(float)

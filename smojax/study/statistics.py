@@ -81,9 +81,11 @@ def mean_interval(mean, std, n, confidence: float = CONFIDENCE) -> tuple[np.ndar
 
 
 def _z(confidence: float) -> float:
-    from scipy import stats
+    """The normal quantile z₁₋α/₂: `scipy.special.ndtri`, the function `scipy.stats.norm.ppf` calls
+    (the same bits), without importing scipy.stats (1.4 s against 0.3 s, which a report pays)."""
+    from scipy.special import ndtri
 
-    return float(stats.norm.ppf(1 - _alpha(confidence) / 2))
+    return float(ndtri(1 - _alpha(confidence) / 2))
 
 
 def wilson_interval(k, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
