@@ -30,13 +30,16 @@ def _load(args):
 
 def _jax_setup() -> None:
     """The CLI computes in float64 (studies may ask for float32) and keeps its compiled programs
-    (`engine.use_compilation_cache`); after the config is checked."""
+    (`engine.use_compilation_cache`), the small ones too: JAX keeps by default only those that took
+    a second to compile, and a warm `run` of Example 6.1 compiled its 14 small ones (its PRNG key, the
+    design checks' arrays) again each time, 0.2 s of CPU. After the config is checked."""
     import jax
 
     from smojax.engine.runner import use_compilation_cache
 
     jax.config.update("jax_enable_x64", True)
-    use_compilation_cache()
+    if use_compilation_cache() is not None:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def program() -> str:

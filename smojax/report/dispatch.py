@@ -24,13 +24,8 @@ from smojax import __version__
 from smojax.engine.store import claim, write_text
 from smojax.registry import Registry
 from smojax.report import plots
-from smojax.report.compare import compare_report
 from smojax.report.doc import Doc, render_html, render_md
 from smojax.report.folder import Folder, read_folder
-from smojax.report.run import run_report
-from smojax.report.sweep import sweep_report
-from smojax.report.tune import tune_report
-from smojax.report.worst import worst_report
 
 
 @dataclass(frozen=True)
@@ -42,12 +37,44 @@ class Renderer:
     tables: tuple[str, ...] = ()
 
 
+# Each kind's module is imported when its report is drawn: a run's report (at the end of every
+# `smojax run`) does not import the sweep's, comparison's, tuning's and worst case's (0.1 s).
+def _run(f, dpi, _limit):
+    from smojax.report.run import run_report
+
+    return run_report(f, dpi)
+
+
+def _sweep(f, dpi, limit):
+    from smojax.report.sweep import sweep_report
+
+    return sweep_report(f, dpi, limit)
+
+
+def _compare(f, dpi, limit):
+    from smojax.report.compare import compare_report
+
+    return compare_report(f, dpi, limit)
+
+
+def _tune(f, dpi, limit):
+    from smojax.report.tune import tune_report
+
+    return tune_report(f, dpi, limit)
+
+
+def _worst(f, dpi, limit):
+    from smojax.report.worst import worst_report
+
+    return worst_report(f, dpi, limit)
+
+
 REPORTS = Registry("results-folder kind")
-REPORTS.register(Renderer("run", lambda f, dpi, _limit: run_report(f, dpi)))
-REPORTS.register(Renderer("sweep", sweep_report, tables=("best_settings.csv",)))
-REPORTS.register(Renderer("compare", compare_report))
-REPORTS.register(Renderer("tune", tune_report))
-REPORTS.register(Renderer("worst", worst_report))
+REPORTS.register(Renderer("run", _run))
+REPORTS.register(Renderer("sweep", _sweep, tables=("best_settings.csv",)))
+REPORTS.register(Renderer("compare", _compare))
+REPORTS.register(Renderer("tune", _tune))
+REPORTS.register(Renderer("worst", _worst))
 
 
 def make_report(out_dir, *, chatter_limit: float | None = None, dpi: int = plots.DPI) -> Path:
