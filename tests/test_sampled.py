@@ -115,6 +115,25 @@ def test_zero_lsb_zero_delay_zero_bias_equal_no_sensor_model_bit_for_bit():
         assert np.array_equal(v, zero[k], equal_nan=True), k
 
 
+def test_the_quantiser_is_left_out_only_where_no_sample_quantises_and_then_changes_nothing():
+    """`quantised` (static) follows the largest lsb of a study: without a quantiser the numbers are
+    those with one at lsb = 0, bit for bit; where any sample may quantise, it stays in."""
+    from smojax.study.plan import plan
+
+    over = {"solver.t_final": 0.2, "metrics.t_eval": 0.1, "metrics.t_end": 0.2, **NOISY}
+    exp = Experiment(load(EX61, overrides=over))
+    run = lambda q: jax.jit(exp.simulator(quantised=q))(exp.base_params())[0]  # noqa: E731
+    with_q, without = run(True), run(False)
+    for k, v in with_q.items():
+        assert np.array_equal(v, without[k], equal_nan=True), k
+    sweep = {"n_per_point": 2, "random": {"noise.amplitude": {"uniform": [0.0, 2e-3]}}}
+    lsb = {"sensor.lsb": {"uniform": [0.0, 1e-3]}}
+    assert not exp.quantised() and exp.quantised({("sensor", "lsb")})
+    for extra, random, want in (({}, {}, False), ({"sensor.lsb": [0.0, 0.01]}, {}, True), ({}, lsb, True)):
+        cfg = load(EX61, overrides={**over, **extra}).replace(sweep={**sweep, "random": {**sweep["random"], **random}})
+        assert plan(cfg).quantised is want, (extra, random)
+
+
 def test_quantisation_delay_and_bias_reach_the_loop_as_modelled():
     """The loop u = 0.5 sin t − 15 y₁ (6.3) reads the measured y₁ (x₂ is the true one): from the
     trace, y₁ = (0.5 sin t − u)/15 is lsb·round(x₂/lsb), x₂ two sensor samples ago (Ts = dt), or x₂ + bias."""

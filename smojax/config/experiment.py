@@ -296,10 +296,15 @@ class Experiment:
         return (self.sample_steps(varied) > 0 and ("noise", "sample_period") not in set(varied)
                 and Tn >= self.cfg.observer.sample_period * (1 - 1e-9))
 
+    def quantised(self, varied=()) -> bool:
+        """Whether a sample may quantise its measurement: sensor.lsb > 0 in the config, or varied."""
+        return ("sensor", "lsb") in set(varied) or bool(np.any(np.asarray(self.cfg.sensor.lsb) > 0))
+
     def simulator(self, n_steps: int | None = None, record_every: int = 0, dtype=jnp.float64, checkpoint=False,
-                  max_delay: int | None = None, varied=()):
+                  max_delay: int | None = None, varied=(), quantised: bool | None = None):
         """`max_delay`: the largest sensor.delay of any sample (a study's; default the config's);
-        `varied`: the params paths that vary per sample (a study's; default none)."""
+        `varied`: the params paths that vary per sample (a study's; default none); `quantised`:
+        whether any sample has sensor.lsb > 0 (a study's; default `self.quantised(varied)`)."""
         c = self.cfg
         return make_simulator(
             self.system, self.decoupled, fault_kind=c.fault.kind,
@@ -309,7 +314,8 @@ class Experiment:
             grid=self.grid, implementation=c.observer.implementation,
             discretisation=c.observer.discretisation,
             max_delay=c.sensor.delay if max_delay is None else max_delay,
-            sample_steps=self.sample_steps(varied), held_noise=self.held_noise(varied))
+            sample_steps=self.sample_steps(varied), held_noise=self.held_noise(varied),
+            quantised=self.quantised(varied) if quantised is None else quantised)
 
     def base_params(self, dtype=np.float64) -> dict:
         """One sample's params dict as NumPy arrays (the key from the config's seed, sample 0)."""

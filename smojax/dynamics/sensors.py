@@ -8,8 +8,10 @@
 Ts is the sensor's sample period `noise.sample_period`; n_j the measurement noise (`signals.NOISES`).
 A 12-bit encoder over a range R has lsb = R/4096. The controller's input law sees y_m too. Each
 number is a per-sample leaf (`params["sensor"]`); the delay buffer's length (the largest delay of a
-study, + 1) is static. With lsb = 0, bias = 0 and delay = 0 the measurement is the plain Cx + n,
-bit for bit.
+study, + 1) is static, and so is whether any sample quantises (`quantised`): where no sample of a
+study has lsb > 0 the quantiser is left out of the program (Q(y) = y bit for bit, without its
+division and rounding per output and stage). With lsb = 0, bias = 0 and delay = 0 the measurement
+is the plain Cx + n, bit for bit.
 """
 from __future__ import annotations
 
@@ -30,13 +32,14 @@ def quantise(y, lsb):
     return jnp.where(lsb > 0, safe * jnp.round(y / safe), y)
 
 
-def measure(sensor: dict, y_live, buffer):
-    """y_m from the live value and the buffer of past samples (buffer[d] = y_{j−d})."""
+def measure(sensor: dict, y_live, buffer, quantised: bool = True):
+    """y_m from the live value and the buffer of past samples (buffer[d] = y_{j−d}). `quantised`
+    (static): whether any sample may have lsb > 0; False leaves Q out (it is the identity there)."""
     y = y_live
     if buffer.shape[0] > 1:  # some sample of the study is delayed
         d = jnp.clip(jnp.round(sensor["delay"]).astype(jnp.int32), 0, buffer.shape[0] - 1)
         y = jnp.where(d >= 1, buffer[d], y_live)
-    return quantise(y, sensor["lsb"])
+    return quantise(y, sensor["lsb"]) if quantised else y
 
 
 def init_buffer(y0, max_delay: int):

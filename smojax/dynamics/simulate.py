@@ -66,13 +66,15 @@ class Model:
     grid: StepGrid = GRIDS["uniform"]
     discretisation: Discretisation | None = None  # None: the continuous observer
     sampled_const: Any = ()  # what the discretisation computes once per run (`Discretisation.prepare`)
+    quantised: bool = True  # whether any sample's sensor quantises (`sensors.measure`)
 
     @property
     def noise(self):
         return signals.NOISES[self.noise_kind]
 
 
-_pytree(Model, meta=("system", "scheme", "fault_kind", "noise_kind", "metrics", "t_final", "grid", "discretisation"))
+_pytree(Model, meta=("system", "scheme", "fault_kind", "noise_kind", "metrics", "t_final", "grid", "discretisation",
+                     "quantised"))
 
 
 @dataclass
@@ -126,7 +128,7 @@ def rk_step(tableau: ButcherTableau, rhs: Callable, t, y, dt):
 
 def measured(model: Model, params, t, x, ny, buffer):
     """The measured y = Q(Cx + bias + noise), or a delayed sample (`sensors`), and u = u(t, y)."""
-    y = sensors.measure(params["sensor"], sensors.live(model.plant, params["sensor"], x, ny), buffer)
+    y = sensors.measure(params["sensor"], sensors.live(model.plant, params["sensor"], x, ny), buffer, model.quantised)
     return y, model.system.input_law(t, y)
 
 
@@ -330,7 +332,7 @@ def step(state: State, k, params, model: Model, update: Update | None = None, fi
         # sample that begins at t + dt acts from the next step on, whose implicit solve then starts
         # from it, instead of being smeared back over this one
         v_end = lambda x1: model.dec.S @ sensors.measure(  # noqa: E731
-            sensor, sensors.live(pl, sensor, x1, state.noise), state.sensor)
+            sensor, sensors.live(pl, sensor, x1, state.noise), state.sensor, model.quantised)
         advance = _advance if model.scheme.imex is None else _imex_advance
         x1, zh1, q1, out = advance(model, params, state, k, t, dt, v_end)
         held1, renewed = state.held, True
@@ -376,7 +378,7 @@ def injection_directions(dec: Decoupled, dtype=None):
 
 def make_model(system: Plant, dec: Decoupled, nominal: dict, params, *, scheme: str, fault_kind: str,
                noise_kind: str, metrics: MetricSpec, t_final: float, dtype, grid: StepGrid = GRIDS["uniform"],
-               discretisation: str | None = None) -> Model:
+               discretisation: str | None = None, quantised: bool = True) -> Model:
     """One sample's Model (traceable): `nominal` are the plant's nominal params (the observer's model of f).
     What the step needs of `params` that does not change over the run is computed here, once per
     sample, outside the time loop."""
@@ -399,7 +401,7 @@ def make_model(system: Plant, dec: Decoupled, nominal: dict, params, *, scheme: 
     return Model(dec=dec_t, nominal={k: jnp.asarray(v, dtype) for k, v in nominal.items()}, plant=plant,
                  disturbance=signals.disturbance_terms(params["disturbance"]), held=held, system=system,
                  scheme=sch, fault_kind=fault_kind, noise_kind=noise_kind, metrics=metrics, t_final=t_final,
-                 grid=grid, discretisation=disc, sampled_const=const)
+                 grid=grid, discretisation=disc, sampled_const=const, quantised=quantised)
 
 
 def initial_state(model: Model, params, dtype, max_delay: int = 0) -> State:
@@ -418,14 +420,16 @@ def make_simulator(system: Plant, dec: Decoupled, *, fault_kind: str, noise_kind
                    n_steps: int, t_final: float, metrics: MetricSpec = MetricSpec(), record_every: int = 0,
                    dtype=jnp.float64, checkpoint: bool = False, grid: StepGrid = GRIDS["uniform"],
                    implementation: str = "continuous", discretisation: str = "implicit",
-                   max_delay: int = 0, sample_steps: int = 0, held_noise: bool = False) -> Callable:
+                   max_delay: int = 0, sample_steps: int = 0, held_noise: bool = False,
+                   quantised: bool = True) -> Callable:
     """Build the pure single-sample simulation `params -> (metrics, trace)`. `record_every` > 0 also
     returns the outputs decimated to every `record_every`-th step; 0 returns metrics only (memory
     O(1) in the horizon). `checkpoint`: reverse-mode differentiation keeps only the carry of each
     step (`jax.checkpoint`) and recomputes the step's inside, so a gradient through the whole scan
     costs O(steps × |State|) memory instead of O(steps × every intermediate of a step).
     `grid`: where the steps lie (`timegrid`); `implementation`: "continuous", or "sampled" with its
-    `discretisation` (`sampled`); `max_delay`: the largest sensor delay of any sample (`sensors`).
+    `discretisation` (`sampled`); `max_delay`: the largest sensor delay of any sample (`sensors`);
+    `quantised`: whether any sample's sensor has lsb > 0 (False: no quantiser in the program).
 
     `sample_steps`: a sampled observer's plant steps per sample, Ts/dt, where it is the same for
     every sample this simulator runs. The scan is then nested: an outer step per sensor sample
@@ -446,7 +450,8 @@ def make_simulator(system: Plant, dec: Decoupled, *, fault_kind: str, noise_kind
     def simulate(params):
         params = dict(params, design=params["design"].astype(dtype), dt=jnp.asarray(params["dt"], dtype))
         model = make_model(system, dec, nominal, params, scheme=scheme, fault_kind=fault_kind, noise_kind=noise_kind,
-                           metrics=metrics, t_final=t_final, dtype=dtype, grid=grid, discretisation=disc)
+                           metrics=metrics, t_final=t_final, dtype=dtype, grid=grid, discretisation=disc,
+                           quantised=quantised)
         body = lambda s, k, *held: step(s, k, params, model, *held)  # noqa: E731
         if checkpoint:
             body = jax.checkpoint(body)

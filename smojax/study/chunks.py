@@ -19,11 +19,12 @@ class Engine:
         self.plan = p
         jdt = jnp.float64 if p.dtype == "float64" else jnp.float32
         varied = {d.path for d in p.study.dims}
-        sim = p.exp.simulator(n_steps=p.n_steps, dtype=jdt, max_delay=p.max_delay, varied=varied)
+        sim = p.exp.simulator(n_steps=p.n_steps, dtype=jdt, max_delay=p.max_delay, varied=varied,
+                              quantised=p.quantised)
         self.runner = ChunkRunner(sim, p.study.sample, p.exp.base_params(), batch=p.chunk_size,
                                   devices=devices, dtype=np.dtype(p.dtype), batching=p.cfg.solver.batching,
                                   key=dict(cfg=p.cfg, n_steps=p.n_steps, dtype=p.dtype, max_delay=p.max_delay,
-                                           varied=sorted(map(str, varied))))
+                                           quantised=p.quantised, varied=sorted(map(str, varied))))
 
     def submit(self, c: int):
         samples = self.plan.chunk_samples(c)

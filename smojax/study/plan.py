@@ -50,6 +50,7 @@ class Plan:
     dtype: str
     n_steps: int
     max_delay: int = 0  # the largest sensor.delay of any sample: the length of the compiled delay buffer
+    quantised: bool = True  # whether any sample has sensor.lsb > 0: the compiled quantiser (`sensors`)
     convergence: ConvergenceSpec | None = None  # [sweep] convergence: the rerun at dt/2, dt/4
     statistics: statistics.Statistics = statistics.Statistics()  # [sweep] confidence, limits, …
 
@@ -102,7 +103,8 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     given = stats.resolved()  # only the keys the study gives: an older study's saved config stays the same
     sweep.update({k: v for k, v in given.items() if k in lay.keys})
     return Plan(cfg=cfg.with_values({"sweep": sweep}), exp=exp, study=study, chunk_size=cs, dtype=dt, n_steps=n_steps,
-                max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg.sensor.delay))), convergence=conv,
+                max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg.sensor.delay))),
+                quantised=max(study.leaf_max(("sensor", "lsb"), 0.0), float(np.max(cfg.sensor.lsb))) > 0, convergence=conv,
                 statistics=stats)
 
 
