@@ -181,6 +181,10 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
             shutil.rmtree(staging, ignore_errors=True)
 
     try:
+        reruns = None  # the convergence reruns' programs compile beside the study's (`sweep_convergence`)
+        if p.convergence is not None:
+            reruns = sweep_convergence.Reruns(p, work, lead=lead, devices=devices,
+                                              background=cluster.num_processes == 1)
         if todo:
             engine = Engine(p, devices)
             session["compile_seconds"] = engine.runner.compile()
@@ -209,7 +213,8 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
                     on_chunk(c)
             bar.close()
         if p.convergence is not None:  # the rerun at dt/2 and dt/4, on every process like the chunks
-            ran = sweep_convergence.rerun(p, work, lead=lead, devices=devices, progress=progress, stream=stream)
+            ran = sweep_convergence.rerun(p, work, lead=lead, devices=devices, progress=progress, stream=stream,
+                                          reruns=reruns)
             if ran["samples"]:
                 session["convergence"] = ran
                 if session not in sessions:
