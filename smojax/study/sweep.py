@@ -180,8 +180,8 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
 
+    reruns = None  # the convergence reruns' programs compile beside the study's (`sweep_convergence`)
     try:
-        reruns = None  # the convergence reruns' programs compile beside the study's (`sweep_convergence`)
         if p.convergence is not None:
             reruns = sweep_convergence.Reruns(p, work, lead=lead, devices=devices,
                                               background=cluster.num_processes == 1)
@@ -245,6 +245,8 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
         if finish is not None:
             finish(work)
     except KeyboardInterrupt:
+        if reruns is not None:
+            reruns.cancel()
         if bar is not None:
             bar.close()
         if lead:
@@ -256,6 +258,8 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
             print(f"\ninterrupted: {hint()}", file=stream)
         raise
     except OSError as exc:
+        if reruns is not None:
+            reruns.cancel()
         if bar is not None:
             bar.close()
         if not lead:
@@ -266,6 +270,8 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
                                         + f"); {hint()}\n(free some space or fix the folder's "
                                         "permissions first)") from exc
     except BaseException:
+        if reruns is not None:
+            reruns.cancel()
         if lead:
             drop_staging()
         raise

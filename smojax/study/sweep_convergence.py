@@ -116,6 +116,7 @@ class Reruns:
         self.factors = [f for f in FACTORS if any(self.ids[i][0] == f for i in self.todo)]
         self._done = {f: threading.Event() for f in self.factors}
         self._built: dict = {}
+        self._cancelled = threading.Event()
         self._thread = None
         if background and self.factors:  # a daemon: an interrupted study does not wait for it
             self._thread = threading.Thread(target=self._compile_all, name="smojax-rerun-compile", daemon=True)
@@ -124,7 +125,15 @@ class Reruns:
     def _compile_all(self):
         with float64():  # as the study's own thread (`run_sweep`): x64 is a per-thread setting
             for f in self.factors:
-                self._compile(f)
+                if self._cancelled.is_set():
+                    self._built[f] = RuntimeError("the rerun programs' compile was cancelled")
+                    self._done[f].set()
+                else:
+                    self._compile(f)
+
+    def cancel(self):
+        """Compile no further program in the background (the study stopped); one under way finishes."""
+        self._cancelled.set()
 
     def _compile(self, f: int):
         try:
