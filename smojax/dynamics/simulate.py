@@ -479,11 +479,16 @@ def make_simulator(system: Plant, dec: Decoupled, *, fault_kind: str, noise_kind
             advance = jax.checkpoint(advance, static_argnums=(2,))
         carry = initial_state(model, params, dtype, max_delay)
         if record_every:
-            def block(c, j):
+            def block(c, j):  # the block's steps in one scan, each with its row, the first kept: one copy
+                # of the step in the program (a recorded first step apart from the rest doubled its compile)
                 k0 = j * record_every
-                c, row = advance(c, k0, True)
-                c, _ = lax.scan(lambda c, k: (advance(c, k, False)[0], None), c,
-                                k0 + unit * (1 + jnp.arange(record_every // unit - 1)))
+
+                def one(cr, k):
+                    c, row = advance(cr[0], k, True)
+                    return (c, jax.tree.map(lambda new, old: jnp.where(k == k0, new, old), row, cr[1])), None
+
+                row0 = jax.tree.map(jnp.zeros_like, jax.eval_shape(lambda: advance(c, k0, True)[1]))
+                (c, row), _ = lax.scan(one, (c, row0), k0 + unit * jnp.arange(record_every // unit))
                 return c, row
 
             carry, trace = lax.scan(block, carry, jnp.arange(n_steps // record_every))

@@ -119,6 +119,10 @@ def _optimiser(spec: TuneSpec, obj: Objective, train):
             return optax.apply_updates(u, upd), state, j
     else:
         opt = optax.lbfgs()
+        # The zoom line search calls f at several places of its loop: as one jitted function it is traced
+        # once, not once per call site (the update's tracing and lowering 9.8 s -> 3.6 s of CPU for the
+        # suite's 600-step tuning, its compile 14.5 -> 12.5 s; the step's numbers bit for bit the same).
+        f = jax.jit(f)
         vg = optax.value_and_grad_from_state(f)
 
         def update(u, state):
