@@ -178,7 +178,8 @@ def check_noise(cfg: Config, study, base: dict, samples: np.ndarray) -> None:
     delayed = cfg.sensor.delay > 0 or any(d.path == ("sensor", "delay") for d in study.dims)
     if cfg.noise.kind == "none" and not delayed:
         return
-    _, params = study.table(samples, base)  # every leaf with a leading sample axis
+    _, params = study.table(samples, base, select=lambda prm: dict(  # each with a leading sample axis
+        noise=prm["noise"], dt=prm["dt"], **({"sensor": prm["sensor"]} if "sensor" in prm else {})))
     n = len(samples)
     amp = np.max(np.abs(np.asarray(params["noise"]["amplitude"], float)).reshape(n, -1), axis=1)
     if cfg.noise.kind == "none":

@@ -138,14 +138,16 @@ def study_bounds(p: Plan) -> dict:
     boundary-layer ratios dt·ρm/δ over all samples (`schemes.stability_ratio`; docs/paper-to-code.md,
     "Stiffness", says why a number past the limit is an artefact)."""
     exp, cfg = p.exp, p.cfg
-    _, params = p.study.table(np.arange(p.n_samples), exp.base_params(), batch=p.chunk_size)
+    path, factor, lim, scheme = exp.observer_stepping()
+    used = [path, *(("design", k) for k in ("rho1", "delta3", "rho2", "delta4"))]
+    _, params = p.study.table(np.arange(p.n_samples), exp.base_params(), batch=p.chunk_size, select=lambda prm: dict(
+        fault=prm["fault"], **{"/".join(q): get_path(prm, q) for q in used}))
 
     def get(*path):
-        return np.broadcast_to(np.asarray(get_path(params, path), np.float64), (p.n_samples,))
+        return np.broadcast_to(np.asarray(params["/".join(path)], np.float64), (p.n_samples,))
 
     kind = cfg.fault.kind
     gamma2 = None if kind == "none" else float(np.max(FAULTS[kind].bound(params["fault"], cfg.solver.t_final)[0]))
-    path, factor, lim, scheme = exp.observer_stepping()
     step = get(*path) * factor
     r1, r2 = stability_ratio(exp.design, exp.decoupled, step, get("design", "rho1"), get("design", "delta3"),
                              get("design", "rho2"), get("design", "delta4"))
