@@ -120,3 +120,16 @@ def test_shipped_experiment_runs_at_a_tiny_size(path, tmp_path):
 def test_every_kind_of_shipped_file_is_covered():
     assert {_command(load(p).to_dict()) for p in SHIPPED} == {"run", "sweep", "tune"}
     assert any("compare" in (load(p).sweep or {}) for p in SHIPPED)
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+@pytest.mark.parametrize("folder", sorted(p.parent for p in RESULTS.glob("*/config.toml")), ids=lambda p: p.name)
+def test_every_shipped_result_names_a_config_that_reruns(folder):
+    """A shipped results folder is rerun from its own config.toml: it must load, its plant and plugin
+    files (named relative to the folder) found, with the tables its kind of study reads."""
+    cfg = load(folder / "config.toml")
+    kind = json.loads((folder / "meta.json").read_text())["kind"]
+    assert {"run": True, "sweep": cfg.sweep, "compare": (cfg.sweep or {}).get("compare"), "tune": cfg.tune,
+            "worst": cfg.worst}[kind], kind
