@@ -159,7 +159,11 @@ def test_the_lipschitz_estimate_is_kept_and_computed_again_for_another_box(kept,
 
     dec = decouple(EXAMPLE_6_1)
     first = checks.lipschitz_estimate(EXAMPLE_6_1, dec, 10.0, samples=64)
-    assert len(list(kept.glob("*.json"))) == 1
+    (path,) = kept.glob("*.json")
+    good = path.read_text()
+    path.write_text('{"value": [1.0, 2.0, 3.0]}')  # not two numbers: computed again
+    assert checks.lipschitz_estimate(EXAMPLE_6_1, dec, 10.0, samples=64) == first
+    assert path.read_text() == good
     monkeypatch.setattr(checks, "_fbar_jacobians", lambda *a: pytest.fail("computed, not read back"))
     assert checks.lipschitz_estimate(EXAMPLE_6_1, dec, 10.0, samples=64) == first
     with pytest.raises(pytest.fail.Exception):

@@ -209,17 +209,19 @@ def compile_program(fn: Callable, args: tuple, *, key, in_shardings=None, out_sh
     return call
 
 
-def kept_value(key, compute: Callable[[], list]) -> list:
-    """`compute()`, a short list of numbers determined by `key` and the program it runs, kept in
-    `folder()` as JSON under the program key of `key` (so a changed smojax or user source, JAX
-    version, x64 flag or device set computes it again); computed each time where the cache is off.
-    For a design-time result whose program costs more to load than it takes to run."""
+def kept_value(key, compute: Callable[[], list], size: int) -> list:
+    """`compute()`, `size` numbers determined by `key` and the program it runs, kept in `folder()`
+    as JSON under the program key of `key` (so a changed smojax or user source, JAX version, x64
+    flag or device set computes them again); computed each time where the cache is off. For a
+    design-time result whose program costs more to load than it takes to run."""
     where = folder()
     if where is None or jax.process_count() > 1:
         return compute()
     path = where / f"{program_key(key, None, [], [], jax.devices())}.json"
     try:
-        return json.loads(path.read_text())["value"]
+        value = json.loads(path.read_text())["value"]
+        if isinstance(value, list) and len(value) == size and all(isinstance(v, float) for v in value):
+            return value
     except (OSError, ValueError, KeyError, TypeError):  # absent, truncated or foreign: computed again
         pass
     value = [float(v) for v in compute()]

@@ -295,7 +295,7 @@ def lipschitz_estimate(system, dec: Decoupled, box: float, samples: int = 4096, 
     key = dict(program="lipschitz estimate", f=kept, T=np.asarray(dec.T), Tinv=np.asarray(dec.Tinv), n1=dec.n1,
                params={k: np.asarray(v) for k, v in m["params"].items()}, box=float(box), samples=samples,
                seed=seed, t_final=float(t_final), n=n, nu=nu)
-    g3, g4 = programs.kept_value(key, estimate)
+    g3, g4 = programs.kept_value(key, estimate, size=2)
     return g3, g4
 
 
