@@ -24,8 +24,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest --durations=10
 
-# The edit-test loop: every test but those marked slow (CLI processes, multi-process runs, every
-# shipped experiment), which `make test` runs too.
+# The edit-test loop: every test but those marked slow (2 s of CPU or more, measured: compiled studies,
+# CLI processes, multi-process runs, every shipped experiment), which `make test` runs too. About 440 of
+# the 580 tests in about 1 min of wall time on 2 busy cores (67 s of CPU, a cold compilation cache).
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow"
 

@@ -27,6 +27,7 @@ def _cfg(**sweep):
                             **sweep})
 
 
+@pytest.mark.slow
 def test_discretisations_are_compared_on_identical_samples_and_reported_as_such(tmp_path):
     res = run_compare(_cfg(), tmp_path / "c", progress=False, stream=io.StringIO())
     s = res.samples

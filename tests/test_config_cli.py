@@ -135,6 +135,7 @@ def test_unknown_key_in_file_writes_nothing(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_run_writes_the_results_folder_and_never_overwrites(tmp_path, capsys):
     out = tmp_path / "run"
     t0 = time.perf_counter()

@@ -17,6 +17,7 @@ NOISE = {"noise.kind": "uniform", "noise.amplitude": 1e-3, "noise.sample_period"
     ({}, True),                         # semi-implicit, noise-free
     (NOISE, False),                     # each held-noise jump kicks the boundary layer faster than dt resolves
 ])
+@pytest.mark.slow
 def test_verdicts_on_example_61(over, converged):
     c = check(load_config(EX61, {**SHORT, **over}))
     assert c["converged"] is converged
@@ -28,6 +29,7 @@ def test_verdicts_on_example_61(over, converged):
     assert c["converged"] is all(c[k] < 0.1 for k in c["values"])
 
 
+@pytest.mark.slow
 def test_run_writes_the_verdict_into_metrics_json(tmp_path, capsys):
     out = tmp_path / "r"
     sets = [x for k, v in SHORT.items() for x in ("--set", f"{k}={v}")]

@@ -64,6 +64,7 @@ def _metrics(over):
     return {k: float(v) for k, v in m.items()}
 
 
+@pytest.mark.slow
 def test_a_law_registered_in_a_test_file_runs_in_both_schemes(registered):
     g = dict(rho=10.0, delta=0.01)
     for r, m in [(0.0, 0.015), (0.004, 0.015), (-3.0, 0.015), (0.2, 1e-4)]:
@@ -90,6 +91,7 @@ def test_a_registered_scheme_is_accepted_and_its_limit_computed(registered):
     assert_allclose(m["rms_error"], want, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_a_law_state_is_carried_in_the_scan(registered):
     cfg = load_config(EX61, {**SHORT, "observer.injection": "test_clock", "solver.scheme": "rk4", "solver.dt": 1e-4})
     exp = Experiment(cfg)
@@ -105,6 +107,7 @@ def test_a_law_state_is_carried_in_the_scan(registered):
     assert_allclose(np.asarray(out["zhat"]), np.asarray(tr["zhat"]), rtol=1e-13, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_a_registered_fault_kind_states_its_bound():
     class Chirp(FaultKind):
         def shape(self, p, t, u):

@@ -32,6 +32,7 @@ def test_disturbance_terms_give_the_same_d_with_per_sample_phase_and_frequency()
     assert_allclose(np.asarray(raw), want[:, 3], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_once_is_the_same_function_with_each_transcendental_materialised():
     """Value and gradient unchanged, batched too; one division by the traced 1 after each
     transcendental op, also inside a nested jit (here tanh), and none elsewhere."""
@@ -81,6 +82,7 @@ def test_once_rewrites_scan_bodies_and_computes_reused_values_once():
         assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-15)
 
 
+@pytest.mark.slow
 def test_only_the_soa_batching_rewrites_the_physics():
     """A study's program: the plant's and the observer's sines as XLA's `sin` by default ("vmap"),
     none left with "soa" (all by polynomial) — from the same simulator."""
@@ -125,6 +127,7 @@ def _semi_step_model(dt):
     return e, params, model
 
 
+@pytest.mark.slow
 def test_semi_implicit_gain_against_forward_mode_through_the_observer_step():
     """J of the held injections (constant linear part + the leading Jacobian term of f̄) against the
     derivative of the observer step itself: about 1e-6 relative at dt = 1e-3, third order in dt."""
@@ -151,6 +154,7 @@ def test_semi_implicit_gain_against_forward_mode_through_the_observer_step():
     assert 2.5 < errs[0] / errs[1] < 6, errs  # relative error O(dt²): J itself is O(dt)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batching", BATCHINGS.names())
 def test_float32_chunk_program_is_32_bit_throughout(batching):
     cfg = load_config(EX61, {"solver.t_final": 0.01, "metrics.t_eval": 0.0, "metrics.t_end": 0.01,

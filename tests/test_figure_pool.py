@@ -1,6 +1,7 @@
 """The report's figure workers (`smojax.report.pool`) draw the same PNGs, byte for byte, as this process."""
 import numpy as np
 import pandas as pd
+import pytest
 
 from smojax.report import plots, pool
 
@@ -15,6 +16,7 @@ def _trace(n=300):
     return pd.DataFrame(cols)
 
 
+@pytest.mark.slow
 def test_workers_draw_the_same_pngs(tmp_path, monkeypatch):
     df = _trace()
     kw = dict(band=1e-3, title="pool", t0=1.0, window=(1.5, 3.0), names=("a", "b"), units=("m", ""))

@@ -34,6 +34,7 @@ def _rms(scheme, dt, law="smooth"):
     return float(jax.jit(e.simulator())(e.base_params())[0]["rms_error"])
 
 
+@pytest.mark.slow
 def test_imex3_reconstructs_at_a_tenfold_step_where_the_held_injection_does_not():
     """Over [4, 8] s against the continuous observer's exact solution (the hand-worked ODE by
     `solve_ivp`, tests/paper_odes.py, sampled every 1e-3 s): imex3 is 4.9 % off at dt = 1e-2 and
@@ -55,6 +56,7 @@ def test_a_law_with_a_state_is_refused(tmp_path, capsys, law):
     assert "use solver.scheme = \"semi_implicit\"" in capsys.readouterr().err and not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_gradient_through_the_implicit_stages_matches_central_differences():
     """`smojax tune` differentiates through every stage's closed-form root (measured: 0.0793225440088
     against 0.0793225440131 by central differences of ±1e-5)."""

@@ -72,6 +72,7 @@ def _fault_hat(law, scheme, dt, extra):
 @pytest.mark.parametrize("law,extra,tol", [("smooth", {}, 1e-3), ("saturation", {}, 1e-3), ("tanh", {}, 1e-3),
                                            ("discontinuous_lpf", {"observer.tau": 0.005}, 1e-2),
                                            ("super_twisting", ST_GAINS, 1e-2)])
+@pytest.mark.slow
 def test_explicit_and_implicit_schemes_meet_as_dt_shrinks(law, extra, tol):
     """RK4 and the semi-implicit scheme at dt = 1e-5: the same f̂_a to `tol` of the fault's RMS
     (measured 7e-5 for the boundary-layer laws, 3e-3 for the filter and 8e-4 for super-twisting,
@@ -81,6 +82,7 @@ def test_explicit_and_implicit_schemes_meet_as_dt_shrinks(law, extra, tol):
     assert np.sqrt(np.mean((fe - fi) ** 2)) < tol * np.sqrt(np.mean(fa ** 2))
 
 
+@pytest.mark.slow
 def test_discontinuous_law_read_by_an_explicit_scheme_is_an_artefact():
     """The explicit scheme reads the discontinuous law through (5.6) of a σ that chatters with
     amplitude ≈ dt·ρm: far from the equivalent injection even at dt = 1e-5 (measured: 0.74 of the
@@ -90,6 +92,7 @@ def test_discontinuous_law_read_by_an_explicit_scheme_is_an_artefact():
     assert np.sqrt(np.mean((fe - fi) ** 2)) > 0.1 * np.sqrt(np.mean(fa ** 2))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["saturation", "tanh"])
 @pytest.mark.parametrize("delta3", [0.01, 0.1])
 def test_saturation_and_tanh_are_converged_in_dt(law, delta3):
@@ -102,6 +105,7 @@ def test_saturation_and_tanh_are_converged_in_dt(law, delta3):
     assert abs(semi - ref) < 0.02 * ref
 
 
+@pytest.mark.slow
 def test_super_twisting_reconstructs_with_gains_that_meet_levants_condition():
     cfg = load_config(EX61, {"observer.injection": "super_twisting", **ST_GAINS})
     r = check_design(cfg)
@@ -137,6 +141,7 @@ def _compare_cfg(**sweep):
     return cfg.replace(sweep={**COMPARE, **sweep})
 
 
+@pytest.mark.slow
 def test_laws_are_compared_on_identical_samples(tmp_path):
     t0 = time.perf_counter()
     res = run_compare(_compare_cfg(), tmp_path / "c", progress=False, stream=io.StringIO())
@@ -187,6 +192,7 @@ def test_bad_comparisons_are_refused_before_anything_runs(tmp_path, sweep, messa
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, extra", [("step", {}), ("sin", {"fault.frequency": 10.0})])
 def test_proposed_super_twisting_gains_meet_levants_condition(kind, extra):
     """Without observer.k1, k2 `smojax design` proposes them from the fault's rate (estimated, with a

@@ -73,6 +73,7 @@ def test_diverged_makes_every_metric_nan():
         assert np.isnan(m[k]), k
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad", [np.nan, 1e7])
 def test_divergence_detected_in_the_simulation(bad):
     """A state beyond the bound (or NaN) is flagged and the metrics become NaN."""

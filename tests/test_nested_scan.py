@@ -60,6 +60,7 @@ def case():
     return exp, study, ChunkRunner.result(ref.submit(SAMPLES))[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batching", ["vmap", "soa"])
 def test_the_nested_scan_is_the_flat_masked_scan(case, batching):
     exp, study, want = case
@@ -70,6 +71,7 @@ def test_the_nested_scan_is_the_flat_masked_scan(case, batching):
         assert_allclose(got[k], want[k], rtol=1e-10, atol=1e-14, err_msg=k)
 
 
+@pytest.mark.slow
 def test_a_study_that_varies_ts_or_dt_runs_the_flat_scan(case):
     """Ts/dt differs between the samples: no nested scan (`Experiment.sample_steps` 0), and the
     noise is drawn at every plant step where its period may differ between the samples."""

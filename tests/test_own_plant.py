@@ -17,6 +17,7 @@ GAINS = {"observer.L1": [[6], [8]], "observer.L2": [[1]], "observer.F1": [[1]], 
          "design.gamma3": 0.0, "design.gamma4": 0.0}  # Example 6.1's: nothing to synthesize
 
 
+@pytest.mark.slow
 def test_run_plant_returns_metrics_and_a_trace_with_defaults_filled():
     printed = io.StringIO()
     r = run_plant(PLANT, {"fault.kind": "step", "fault.t0": 0.01, "solver.t_final": 0.1, "metrics.t_eval": 0.05,

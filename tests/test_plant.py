@@ -56,6 +56,7 @@ def plant_dir(tmp_path):
     return tmp_path
 
 
+@pytest.mark.slow
 def test_toml_and_python_api_give_identical_metrics(plant_dir):
     cfg_file = _config(plant_dir, 'kind = "python"\nmodel = "plant_pendulum.py:pendulum"')
     by_file = _metrics(load_config(cfg_file))
@@ -69,6 +70,7 @@ def test_toml_and_python_api_give_identical_metrics(plant_dir):
     assert by_file == by_api
 
 
+@pytest.mark.slow
 def test_linear_plant_equals_custom_kind_bit_for_bit(plant_dir):
     from plant_pendulum import A61
 
@@ -79,6 +81,7 @@ def test_linear_plant_equals_custom_kind_bit_for_bit(plant_dir):
     assert a == b
 
 
+@pytest.mark.slow
 def test_synthesized_gains_pass_structural_checks_and_reconstruct_a_step(plant_dir, capsys):
     cfg_file = _config(plant_dir, 'kind = "python"\nmodel = "plant_pendulum.py:pendulum"', gains="")
     report = check_design(load_config(cfg_file))
@@ -97,6 +100,7 @@ def test_synthesized_gains_pass_structural_checks_and_reconstruct_a_step(plant_d
     assert check_design(saved).admissible  # the recorded gains pass the checks as given gains
 
 
+@pytest.mark.slow
 def test_results_folder_records_model_and_reruns_it(plant_dir):
     cfg_file = _config(plant_dir, 'kind = "python"\nmodel = "plant_pendulum.py:pendulum"')
     out = plant_dir / "results" / "p"
@@ -131,6 +135,7 @@ def test_physical_sampling_for_any_plant(plant_dir):
         parse_study(cfg, exp.base_params())
 
 
+@pytest.mark.slow
 def test_f_returning_nan_marks_the_sample_diverged(plant_dir):
     (plant_dir / "nan_plant.py").write_text(textwrap.dedent("""
         import jax.numpy as jnp

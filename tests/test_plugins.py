@@ -140,6 +140,7 @@ def test_the_law_declares_its_parameter(folder, capsys):
     assert "did you mean 'observer.alpha'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sweep_over_the_plugin_parameter_and_resume(folder, reference):
     assert reference["observer.alpha"].tolist() == [1.0, 1.0, 3.0, 3.0]
     assert not reference["diverged"].any()
@@ -162,6 +163,7 @@ def test_sweep_over_the_plugin_parameter_and_resume(folder, reference):
     assert load(out / "config.toml").plugins == [str(folder / "laws" / "my_law.py")]
 
 
+@pytest.mark.slow
 def test_a_registered_law_stays_out_of_other_configs(folder, tmp_path):
     """Loading the plugin registers power_rate in this process; a study of another law resolves
     without its observer.alpha (nor super_twisting's k1, k2), sets it when it names it, and a folder
@@ -210,6 +212,7 @@ def test_two_worker_processes_load_the_plugin(folder, reference):
     pd.testing.assert_frame_equal(two, reference, check_exact=False, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_alpha_one_is_the_saturation_law_in_a_comparison(folder):
     out = folder / "results" / "compare"
     assert main(["sweep", str(folder / "compare.toml"), "--out", str(out)]) == 0
@@ -223,6 +226,7 @@ def test_alpha_one_is_the_saturation_law_in_a_comparison(folder):
     assert (three["rms_error"] > 1.5 * sat["rms_error"]).all()
 
 
+@pytest.mark.slow
 def test_tune_over_the_plugin_parameter(folder, reference):
     out = folder / "results" / "tune"
     assert main(["tune", str(folder / "tune.toml"), "--out", str(out)]) == 0
@@ -236,6 +240,7 @@ def test_tune_over_the_plugin_parameter(folder, reference):
     assert start["validation_rms_error"] == pytest.approx(reference["rms_error"][2:].mean(), rel=1e-10)
 
 
+@pytest.mark.slow
 def test_power_rate_law_against_saturation_and_bisection(folder):
     load(folder / "study.toml")  # registers the plugin
     law, sat = INJECTIONS["power_rate"], INJECTIONS["saturation"]

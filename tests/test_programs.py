@@ -91,6 +91,7 @@ def test_a_kept_program_is_loaded_not_traced_and_gives_the_same_numbers(kept):
     assert len(traced) == n + 1
 
 
+@pytest.mark.slow
 def test_a_run_and_a_chunk_from_exported_programs_are_bit_for_bit_those_traced(kept, monkeypatch):
     """The run's program and a study chunk's (sharded, two outputs) called through their export,
     against the same programs traced and compiled directly (explicit Euler: the cheapest to compile)."""

@@ -61,6 +61,7 @@ def _linear_error(linear, scheme, dt, batching="vmap"):
     return np.max(np.abs(got - want))
 
 
+@pytest.mark.slow
 def test_linear_plant_and_observer_match_expm(linear):
     for scheme in ("rk4", "semi_implicit"):
         assert _linear_error(linear, scheme, 1e-3) < 1e-10, scheme  # RK4: ≈ 2e-11 at dt = 1e-3
@@ -70,6 +71,7 @@ def test_linear_plant_and_observer_match_expm(linear):
 # euler run rk4's code, and each program costs seconds to compile
 @pytest.mark.parametrize("scheme, batching", [(s, "vmap") for s in sorted(SCHEMES)]
                          + [(s, "soa") for s in ("imex3", "rk4", "semi_implicit")])
+@pytest.mark.slow
 def test_empirical_order_of_each_scheme_on_the_linear_system(linear, scheme, batching):
     """The error against expm falls as dtᵖ with p the tableau's order (ρ = 0: nothing is held)."""
     errs = [_linear_error(linear, scheme, dt, batching) for dt in (0.01, 0.005)]
@@ -77,6 +79,7 @@ def test_empirical_order_of_each_scheme_on_the_linear_system(linear, scheme, bat
     assert abs(order - SCHEMES[scheme].order) < 0.15, (scheme, errs)
 
 
+@pytest.mark.slow
 def test_semi_implicit_is_first_order_when_the_injection_acts():
     """With the injection held over the step the semi-implicit scheme is first order in dt (measured
     1.00 for the smooth law at dt = 1e-3 → 5e-4 against a dt = 2e-6 RK4 reference); here from three
@@ -172,6 +175,7 @@ def example_61_numpy_and_smojax():
     return numpy_example_61(phases, dt, t_final, t_eval, t0), got
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batching", BATCHINGS.names())
 def test_example_61_against_a_numpy_rk4_of_64_samples(example_61_numpy_and_smojax, batching):
     want, got = example_61_numpy_and_smojax
@@ -180,6 +184,7 @@ def test_example_61_against_a_numpy_rk4_of_64_samples(example_61_numpy_and_smoja
     assert np.ptp(want["rms_error"]) > 0.1 * np.mean(want["rms_error"])  # the phases matter
 
 
+@pytest.mark.slow
 def test_the_batchings_agree_on_example_61(example_61_numpy_and_smojax):
     """"soa" is "vmap" to round-off: the mean squares to 1e-10 (measured: 2e-12), the maximum and the
     total variation of the error, which amplify round-off (a sum of |Δe| over 5 000 steps), to 1e-9
@@ -193,6 +198,7 @@ def test_the_batchings_agree_on_example_61(example_61_numpy_and_smojax):
 # ---------------------------------------------------------------- per-sample dt, float32
 
 
+@pytest.mark.slow
 def test_per_sample_dt_equals_single_runs_at_each_dt():
     over = {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.2}
     cfg = load_config(EX61, over).replace(sweep={"grid": {"solver.dt": [1e-3, 5e-4, 2.5e-4]}})
@@ -209,6 +215,7 @@ def test_per_sample_dt_equals_single_runs_at_each_dt():
     assert len({float(r) for r in np.asarray(got["rms_error"])}) == 3
 
 
+@pytest.mark.slow
 def test_float32_is_really_used():
     """A float32 chunk (traced with x64 off) gives metrics about 1e-6 relative from float64's, not 0."""
     cfg = load_config(EX61, {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0, "fault.t0": 0.2}).replace(sweep={"grid": {"observer.delta3": [0.01, 0.02]}})

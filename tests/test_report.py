@@ -137,6 +137,7 @@ def _md_figures(md: str) -> list[str]:
     return re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
 
 
+@pytest.mark.slow
 def test_sweep_report(tmp_path):
     out = tmp_path / "sweep"
     _write_sweep(out)
@@ -180,6 +181,7 @@ def test_sweep_report(tmp_path):
             assert cand.empty
 
 
+@pytest.mark.slow
 def test_chatter_limit_at_report_time(tmp_path, capsys):
     from smojax.cli import main
 
@@ -271,6 +273,7 @@ def test_one_summary_keeps_every_grid_point(tmp_path):
     assert keys == list(GRID) and len(rebuilt) == 24 and (rebuilt["n_samples"] == 0).sum() == 8
 
 
+@pytest.mark.slow
 def test_partial_sweep_says_what_is_missing(tmp_path):
     out = tmp_path / "partial"
     _write_sweep(out, complete=False, meta={k: v for k, v in _meta(chunks_done=4, complete=False).items()
@@ -288,6 +291,7 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
     _check_html(out / "report.html", figs)
 
 
+@pytest.mark.slow
 def test_sweep_without_meta_or_summary(tmp_path, monkeypatch):
     import matplotlib.pyplot as plt
 
@@ -340,6 +344,7 @@ def run_folder(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_run_report(run_folder):
     html_path = make_report(run_folder)
     md = (run_folder / "report.md").read_text()
@@ -356,6 +361,7 @@ def test_run_report(run_folder):
     assert total < 400_000, f"run report folder is {total} bytes without its trace"
 
 
+@pytest.mark.slow
 def test_run_report_without_trace(run_folder, tmp_path):
     import shutil
 

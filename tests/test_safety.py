@@ -102,6 +102,7 @@ def test_run_overwrite_refuses_a_user_folder(tmp_path, capsys):
     assert same_files(v) == before
 
 
+@pytest.mark.slow
 def test_run_overwrite_keeps_the_users_files_in_a_results_folder(tmp_path):
     from smojax.study.run import run
 
@@ -172,6 +173,7 @@ def test_legacy_results_folder_is_never_deleted_from(tmp_path):
     assert same_files(old) == before | {results.MARKER: (old / results.MARKER).read_bytes()}
 
 
+@pytest.mark.slow
 def test_sweep_overwrite_computes_apart_and_ctrl_c_keeps_the_old_study(study_file, finished, tmp_path):
     import shutil
 
@@ -274,6 +276,7 @@ def test_done_chunks_of_a_5000_chunk_plan_reads_each_file_once(tmp_path, monkeyp
 # ---------------------------------------------------------------- 7 and the kill -9: damaged tables
 
 
+@pytest.mark.slow
 def test_report_rebuilds_a_damaged_summary_and_keeps_figures(finished, tmp_path):
     import shutil
 
@@ -289,6 +292,7 @@ def test_report_rebuilds_a_damaged_summary_and_keeps_figures(finished, tmp_path)
     pd.testing.assert_frame_equal(pd.read_csv(out / "summary.csv"), pd.read_csv(finished.out / "summary.csv"))
 
 
+@pytest.mark.slow
 def test_report_rebuilds_damaged_samples_from_the_chunks(finished, tmp_path):
     import shutil
 
@@ -303,6 +307,7 @@ def test_report_rebuilds_damaged_samples_from_the_chunks(finished, tmp_path):
     assert_same_table(pd.read_parquet(out / "samples.parquet"), finished.samples)
 
 
+@pytest.mark.slow
 def test_kill_during_the_final_samples_write_then_resume_loses_nothing(study_file, finished, tmp_path):
     """A kill -9 while samples.parquet is written leaves the temporary file of the atomic write (and,
     on a file system that does not rename atomically, a truncated samples.parquet): --resume
@@ -375,6 +380,7 @@ def test_size_and_seed_limits(study_file, tmp_path, capsys, sets, message):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_design_out_never_overwrites_other_files(finished, tmp_path, capsys):
     own = tmp_path / "notes.json"
     own.write_text("not json at all")
@@ -389,6 +395,7 @@ def test_design_out_never_overwrites_other_files(finished, tmp_path, capsys):
     assert main(["design", EX61, "--out", str(good)]) == 0  # a design report may be replaced
 
 
+@pytest.mark.slow
 def test_study_json_without_config_is_refused(study_file, finished, tmp_path):
     import shutil
 
@@ -399,6 +406,7 @@ def test_study_json_without_config_is_refused(study_file, finished, tmp_path):
         run_sweep(load(study_file), out, resume=True, **quiet())
 
 
+@pytest.mark.slow
 def test_config_folder_and_cpu_devices(tmp_path, capsys, finished):
     assert main(["run", str(finished.out), "--out", str(tmp_path / "o")]) == 2
     assert "is a folder, not a TOML experiment file (it holds config.toml: give that)" in capsys.readouterr().err
@@ -407,6 +415,7 @@ def test_config_folder_and_cpu_devices(tmp_path, capsys, finished):
     assert exc.value.code == 2 and "--cpu-devices: 0 must be ≥ 1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_files_follow_the_umask(finished):
     assert results.umask() == 0o022, "the test assumes the usual umask"
     for p in [finished.out, *finished.out.rglob("*")]:
@@ -426,6 +435,7 @@ def test_meta_is_written_after_each_chunk(study_file, tmp_path):
     assert [m["samples_computed"] for m in seen] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_existing_study_error_mentions_resume(study_file, finished, capsys):
     assert main(["sweep", str(study_file), "--out", str(finished.out)]) == 2
     err = capsys.readouterr().err

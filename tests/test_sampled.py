@@ -29,6 +29,7 @@ def sampled(disc, Ts, dt, **kw):
             "observer.sample_period": Ts, "solver.dt": dt, "solver.scheme": "rk4", **kw}
 
 
+@pytest.mark.slow
 def test_sampled_euler_at_ts_dt_is_the_continuous_euler_observer():
     over = {**SHORT, "solver.scheme": "euler", "solver.dt": 1e-4}
     cont = metrics(over)
@@ -38,6 +39,7 @@ def test_sampled_euler_at_ts_dt_is_the_continuous_euler_observer():
         np.testing.assert_allclose(samp[k], cont[k], rtol=1e-12, err_msg=k)
 
 
+@pytest.mark.slow
 def test_sampled_implicit_converges_to_the_continuous_observer_as_ts_shrinks():
     """The implicit discretisation at Ts = dt against the continuous observer's exact solution (the
     hand-worked ODE by `solve_ivp`, tests/paper_odes.py), fault from 0.2 s, RMS over [0.7, 1] s:
@@ -49,6 +51,7 @@ def test_sampled_implicit_converges_to_the_continuous_observer_as_ts_shrinks():
     assert 1.5 < errs[0] / errs[1] < 2.5, errs  # halving Ts halves the error
 
 
+@pytest.mark.slow
 def test_at_1ms_the_explicit_discretisation_chatters_and_the_implicit_one_does_not():
     euler = metrics(sampled("euler", 1e-3, 1e-4))
     expo = metrics(sampled("exact_linear", 1e-3, 1e-4))
@@ -59,6 +62,7 @@ def test_at_1ms_the_explicit_discretisation_chatters_and_the_implicit_one_does_n
     assert float(impl["chatter_tv"]) < 50 and float(impl["rms_error"]) < 0.05
 
 
+@pytest.mark.slow
 def test_a_sampled_observer_converges_in_the_plant_step_at_fixed_ts():
     cfg = load(EX61, overrides=sampled("implicit", 1e-3, 1e-4))
     assert refined(cfg, 2).observer.sample_period == 1e-3
@@ -87,6 +91,7 @@ def test_graded_widths_grow_and_fill_the_sensor_period():
         graded_widths(1e-3, 1e-4, 16)
 
 
+@pytest.mark.slow
 def test_graded_grid_resolves_the_held_noise_that_a_uniform_step_smooths_away():
     over = {**SHORT, **NOISY}
     coarse = check(load(EX61, overrides={**over, "solver.dt": 1e-3}))
@@ -107,6 +112,7 @@ def test_graded_grid_needs_a_sensor_period():
 # ---------------------------------------------------------------- sensors
 
 
+@pytest.mark.slow
 def test_zero_lsb_zero_delay_zero_bias_equal_no_sensor_model_bit_for_bit():
     over = {**SHORT, **NOISY}
     plain = metrics(over)
@@ -115,6 +121,7 @@ def test_zero_lsb_zero_delay_zero_bias_equal_no_sensor_model_bit_for_bit():
         assert np.array_equal(v, zero[k], equal_nan=True), k
 
 
+@pytest.mark.slow
 def test_the_quantiser_is_left_out_only_where_no_sample_quantises_and_then_changes_nothing():
     """`quantised` (static) follows the largest lsb of a study: without a quantiser the numbers are
     those with one at lsb = 0, bit for bit; where any sample may quantise, it stays in."""
@@ -134,6 +141,7 @@ def test_the_quantiser_is_left_out_only_where_no_sample_quantises_and_then_chang
         assert plan(cfg).quantised is want, (extra, random)
 
 
+@pytest.mark.slow
 def test_quantisation_delay_and_bias_reach_the_loop_as_modelled():
     """The loop u = 0.5 sin t − 15 y₁ (6.3) reads the measured y₁ (x₂ is the true one): from the
     trace, y₁ = (0.5 sin t − u)/15 is lsb·round(x₂/lsb), x₂ two sensor samples ago (Ts = dt), or x₂ + bias."""
@@ -203,6 +211,7 @@ def test_a_swept_sample_period_must_be_a_whole_multiple_of_dt():
     plan(load(EX61, overrides={**sampled("implicit", 1e-3, 1e-4), "sweep.grid": {"observer.sample_period": [1e-3, 2e-4]}}))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["discontinuous_lpf", "super_twisting"])
 def test_stateful_laws_run_sampled(law):
     over = {**sampled("implicit", 1e-3, 2.5e-4), "observer.injection": law, "observer.tau": 5e-3,

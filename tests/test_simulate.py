@@ -36,6 +36,7 @@ def ex61_semi_implicit():
     return simulate_run(Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.t_final": 12.0})))
 
 
+@pytest.mark.slow
 def test_example_61_fault1_semi_implicit_dt_1e3(ex61_semi_implicit):
     """RMS of f̂ − f over 4 s ≤ t ≤ 12 s with the semi-implicit scheme at dt = 1e-3 against the
     hand-worked ODE solved by `solve_ivp`: 0.8 % below it (measured; 0.05 % at dt = 2.5e-4)."""
@@ -53,6 +54,7 @@ def test_example_61_fault1_semi_implicit_dt_1e3(ex61_semi_implicit):
     assert m["diverged"] == 0.0
 
 
+@pytest.mark.slow
 def test_example_61_plant_before_the_fault_is_the_ode_solution(ex61_semi_implicit):
     """The plant's RK4 step at dt = 1e-3 against `solve_ivp` of the hand-worked ODE (measured 3.4e-10)."""
     _, df, _ = ex61_semi_implicit
@@ -66,6 +68,7 @@ def test_example_61_plant_before_the_fault_is_the_ode_solution(ex61_semi_implici
 @pytest.mark.xfail(strict=True, reason="fault onset on the step grid: the RK4 stage at the end of the step "
                    "[t0 − dt, t0] already reads f_a (t ≥ t0), so x(t0) is off by about dt/6·|E|·|f_a(t0)| "
                    "(6.8e-4 in x3 at dt = 1e-3, still 4e-5 at t = 3 s) against the ODE whose fault starts at t0")
+@pytest.mark.slow
 def test_example_61_plant_after_the_fault_onset_is_the_ode_solution(ex61_semi_implicit):
     _, df, _ = ex61_semi_implicit
     ref, _ = _ex61_exact()
@@ -74,6 +77,7 @@ def test_example_61_plant_after_the_fault_onset_is_the_ode_solution(ex61_semi_im
     assert_allclose(df[["x1", "x2", "x3"]].to_numpy()[on], ref.after(t[on])[:3].T, rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_example_61_fault1_rk4_dt_1e4():
     """The same with RK4 at dt = 1e-4, below its stability limit of 1.86e-4: the ODE's RMS to 8e-5
     (measured; the fault is read at the step points, the reference every 1e-3 s)."""
@@ -94,6 +98,7 @@ def test_rk4_past_its_stability_limit_is_an_artefact():
                                   {"solver.scheme": "rk4", "solver.dt": 1e-4})).warning() is None
 
 
+@pytest.mark.slow
 def test_example_62_reconstruction_and_state_convergence():
     """Must show: Example 6.2 without noise, RMS over t ≥ 4 s below 0.03, state estimates converge;
     against the hand-worked ODE solved by `solve_ivp` (tests/paper_odes.py, 0.3 s)."""
@@ -119,6 +124,7 @@ def test_example_62_reconstruction_and_state_convergence():
     assert m["state_rms_error"] < 0.1 * early.max()
 
 
+@pytest.mark.slow
 def test_semi_implicit_and_rk4_agree_at_small_dt():
     over = {"solver.t_final": 3.0, "solver.dt": 5e-5, "output.record_dt": 0.01, "metrics.t_eval": 2.5,
             "metrics.t_end": 3.0}
@@ -134,6 +140,7 @@ def test_semi_implicit_and_rk4_agree_at_small_dt():
     assert_allclose(m_si["rms_error"], m_rk["rms_error"], rtol=0.1)
 
 
+@pytest.mark.slow
 def test_vmap_equals_single_runs():
     exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.t_final": 1.0, "metrics.t_eval": 0.5, "metrics.t_end": 1.0,
                                                               "noise.kind": "uniform", "noise.amplitude": 0.01}))
@@ -151,6 +158,7 @@ def test_vmap_equals_single_runs():
     assert float(mb["rms_error"][0]) != float(mb["rms_error"][1])
 
 
+@pytest.mark.slow
 def test_discontinuous_injection_runs_and_reconstructs():
     """In the sliding mode σ₁ = σ₂ = 0 (ẑ₂ = x₂ − x₃, ẑ₃ = x₃), σ̇₁ = 0 in (6.7) gives by hand the
     equivalent injection w₁ = f_a + [5(x₁ − x̂₁) + 0.2(|x₁ + x₂| − |x̂₁ + x₂|)]/15: the error left is
@@ -215,6 +223,7 @@ def test_fault_signals():
     assert_allclose(np.asarray(d), [4 * np.sin(1.5) + np.sin(15.0)])
 
 
+@pytest.mark.slow
 def test_noise_is_held_and_reproducible():
     key = jax.random.PRNGKey(3)
     p = {"amplitude": jnp.asarray(0.1)}
@@ -239,6 +248,7 @@ def test_noise_is_held_and_reproducible():
     assert_allclose(df["t"].to_numpy()[steps], [0.01, 0.02, 0.03, 0.04], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_simulation_is_differentiable_in_delta3():
     """No Python branching on traced values, so a study can tune δ₃ by gradient through the scan."""
     exp = Experiment(load_config(PAPER + "ex61_fault1.toml", {"solver.t_final": 1.0, "metrics.t_eval": 0.5,

@@ -36,6 +36,7 @@ def _per_sample(x, c, key):
     return dict(x=x, shared=shared, ys=ys, cum=jnp.cumsum(ys), big=jnp.sort(noise * x[0]), c=c)
 
 
+@pytest.mark.slow
 def test_soa_vmap_is_jax_vmap():
     x = np.random.default_rng(0).normal(size=(7, 3))
     keys = jax.random.split(jax.random.key(0), 7)
@@ -64,6 +65,7 @@ def test_in_axes_other_than_0_or_none_are_refused():
         soa.vmap(lambda x: x, in_axes=1)(np.ones((2, 3)))
 
 
+@pytest.mark.slow
 def test_a_study_chunk_is_the_same_with_either_batching():
     """Example 6.1 with noise and per-sample phases, 8 samples over 0.2 s, the semi-implicit scheme
     (RK4 for the plant, forward-mode derivatives of f̄ in the observer's step): `solver.batching`

@@ -44,6 +44,7 @@ def test_a_config_error_imports_nothing_heavy(override, says):
     assert heavy == [], f"a config error imported {heavy}"
 
 
+@pytest.mark.slow
 def test_a_run_without_report_imports_no_plotting_and_no_synthesis(tmp_path):
     """The modules of `smojax run --no-report` up to its simulation: the run workflow, the design
     checks and the Experiment with given gains (the simulation itself is left out: it imports nothing)."""

@@ -74,6 +74,7 @@ def reference(study_file, tmp_path_factory):
 WALL = {}  # seconds measured around the reference study's run_sweep call
 
 
+@pytest.mark.slow
 def test_table_contract(reference):
     s, m = reference.samples, reference.meta
     assert list(s.columns) == ["sample", "grid_point", "observer.delta3", "observer.rho1", "disturbance.amplitude",
@@ -97,6 +98,7 @@ def test_table_contract(reference):
     assert again.cfg.sweep == json.loads((reference.out / "study.json").read_text())["config"]["sweep"]
 
 
+@pytest.mark.slow
 def test_meta_keeps_the_step_count_and_timings(reference):
     """meta.json on disk, as benchmarks and reports read it: time steps, compile and run seconds."""
     m = json.loads((reference.out / "meta.json").read_text())
@@ -152,6 +154,7 @@ def test_quantile_rule_by_hand():
     assert [_quantile(v, q) for q in (0.05, 0.5, 0.95)] == pytest.approx([1.1, 2.0, 2.9], rel=1e-15)
 
 
+@pytest.mark.slow
 def test_summary_matches_samples(reference):
     s, summ = reference.samples, pd.read_csv(reference.out / "summary.csv")
     assert list(summ.columns[:5]) == ["grid_point", "observer.delta3", "observer.rho1", "n_samples",
@@ -161,6 +164,7 @@ def test_summary_matches_samples(reference):
     _assert_summary_by_hand(summ, s)
 
 
+@pytest.mark.slow
 def test_same_rows_whatever_the_chunk_size(study_file, reference, tmp_path):
     res = run_sweep(load(study_file), tmp_path / "c5", chunk_size=5, progress=False, stream=io.StringIO())
     assert res.meta["n_chunks"] == 3 and len(list((tmp_path / "c5" / "chunks").glob("chunk_*.parquet"))) == 3
@@ -219,6 +223,7 @@ def test_resume_after_kill(study_file, reference, tmp_path):
     assert_same_table(pd.read_parquet(out / "samples.parquet"), reference.samples)
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_and_resumes(study_file, reference, tmp_path):
     out = tmp_path / "ctrl_c"
 
@@ -238,6 +243,7 @@ def test_ctrl_c_stops_cleanly_and_resumes(study_file, reference, tmp_path):
     assert_same_table(res.samples, reference.samples)
 
 
+@pytest.mark.slow
 def test_diverging_samples_are_flagged_and_the_rest_finish(tmp_path):
     cfg = load(None, {"system.kind": "example_6_1", "fault.kind": "exp_sin", "fault.frequency": 10.0, "fault.t0": 0.0,
                       "solver.scheme": "euler", "solver.dt": 1e-3, "solver.t_final": 0.5,
@@ -255,6 +261,7 @@ def test_diverging_samples_are_flagged_and_the_rest_finish(tmp_path):
     assert res.summary["n_samples"].tolist() == [1, 1, 1] and res.summary["rms_error_std"].isna().all()  # ddof 1
 
 
+@pytest.mark.slow
 def test_report_rebuilds_the_sweeps_summary(reference, tmp_path):
     """The report and the sweep use one summary: rebuilt by the report from the chunk files of a
     folder without samples.parquet and summary.csv, it is the summary.csv the sweep wrote."""
@@ -315,6 +322,7 @@ def test_bad_study_files_are_rejected_clearly(sweep, message):
     assert message in str(exc.value)
 
 
+@pytest.mark.slow
 def test_nested_tables_and_float32(tmp_path):
     """`observer.rho1 = [...]` as TOML dotted keys means the same as the quoted key; float32 on request."""
     f = tmp_path / "s.toml"

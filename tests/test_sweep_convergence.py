@@ -42,6 +42,7 @@ def study(tmp_path_factory):
     return res, err.getvalue()
 
 
+@pytest.mark.slow
 def test_verdict_per_grid_point(study):
     res, log = study
     s = res.summary
@@ -62,6 +63,7 @@ def test_verdict_per_grid_point(study):
     assert again.cfg.sweep["convergence"] == {"fraction": 0.5, "tolerance": 0.1, "seed": 3}
 
 
+@pytest.mark.slow
 def test_rerun_samples_are_the_studys_samples(study):
     """The per-sample rows: a seeded subset, each grid point's own; at dt they are the study's rows,
     and rerun through the convergence runner at the unrefined step they are computed again."""
@@ -91,6 +93,7 @@ def test_rerun_samples_are_the_studys_samples(study):
     pd.testing.assert_frame_equal(same[list(CHECKED)], want[list(CHECKED)], check_exact=False, rtol=RTOL, atol=0)
 
 
+@pytest.mark.slow
 def test_report_hatches_the_integrator_limited_cells(study, tmp_path):
     from matplotlib.patches import Rectangle
 
@@ -119,6 +122,7 @@ def test_report_hatches_the_integrator_limited_cells(study, tmp_path):
     assert not [q for q in fig.axes[0].patches if q.get_hatch()]  # without the verdict: as before
 
 
+@pytest.mark.slow
 def test_resume_reuses_the_reruns_and_redoes_a_lost_one(study, tmp_path):
     res, _ = study
     out = tmp_path / "resumed"
@@ -183,6 +187,7 @@ def test_a_study_without_the_key_is_as_before():
     assert p.convergence is None and "convergence" not in p.cfg.sweep
 
 
+@pytest.mark.slow
 def test_law_comparison_checks_each_law(tmp_path):
     """Each law's study reruns its own subset; the comparison's summary and report carry the verdicts."""
     from smojax.config.compare import COMPARE_KEY

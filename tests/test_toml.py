@@ -2,6 +2,7 @@
 a property over arbitrary keys and values, and the cases users hit (a multi-line description, a
 sweep dimension on a matrix element), and every shipped experiment's whole config as a results folder
 writes it."""
+import pytest
 import copy
 import json
 import math
@@ -26,6 +27,7 @@ configs = st.fixed_dictionaries({"name": st.text(max_size=10)}, optional={
     "description": st.text(max_size=40), "observer": section, "solver": section, "sweep": free, "tune": free})
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(configs)
 def test_to_toml_round_trips(cfg):
@@ -52,6 +54,7 @@ def _resolved(path):
     return copy.deepcopy(_RESOLVED[path])
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(st.sampled_from(SHIPPED), st.text(max_size=60), st.text(max_size=12))
 def test_every_config_smojax_writes_reads_back_as_itself(path, description, name_tail):

@@ -201,6 +201,7 @@ def test_two_writers_started_at_once_one_is_refused_naming_the_owner(tmp_path):
     assert not store.lock_paths(out)[1].exists()  # released
 
 
+@pytest.mark.slow
 def test_a_second_sweep_is_refused_before_anything_is_written(tmp_path):
     """`smojax sweep` into a folder another process writes: one line naming the owner, exit 2,
     before JAX is imported and with nothing written."""

@@ -31,6 +31,7 @@ def _cfg(tune_table=None, **over):
     return cfg.replace(tune=TUNE if tune_table is None else tune_table, sweep={"random": RANDOM})
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences():
     cfg = _cfg({**TUNE, "chatter_limit": 20.0})  # the penalty term enters the gradient too
     exp = Experiment(cfg)
@@ -48,6 +49,7 @@ def test_gradient_matches_central_differences():
         assert np.all(np.asarray(g) != 0)
 
 
+@pytest.mark.slow
 def test_tune_writes_its_folder_and_descends(tmp_path, capsys):
     t0 = time.perf_counter()
     res = tune(_cfg(), tmp_path / "t", progress=False, finish=make_report)
@@ -94,6 +96,7 @@ def lbfgs_tuned(tmp_path_factory):
     return tune(_cfg(LBFGS), out, progress=False), out
 
 
+@pytest.mark.slow
 def test_lbfgs_descends_too(lbfgs_tuned):
     res, out = lbfgs_tuned
     path = pd.read_parquet(out / "tune.parquet")
@@ -120,6 +123,7 @@ def _same_tuning(a, b):
     assert ja["runs"] == jb["runs"] and ja["tuned"] == jb["tuned"] and ja["best_run"] == jb["best_run"]
 
 
+@pytest.mark.slow
 def test_an_interrupted_lbfgs_tuning_resumes_to_the_same_result(tmp_path, capsys, lbfgs_tuned):
     """Stopped inside its second run, L-BFGS (its memory and line-search state kept) resumes to the
     bit-identical path of a tuning never stopped."""
@@ -168,6 +172,7 @@ def test_a_robust_tunings_record_that_it_did_not_write_is_refused(tmp_path, extr
     assert _robust_record(SimpleNamespace(pr=Progress(extra=good), folder=tmp_path), w, 2, (1, 1))[1] == good["cases"]
 
 
+@pytest.mark.slow
 def test_tune_resume_through_the_cli(tmp_path, capsys, monkeypatch):
     """SIGTERM mid-tuning prints the resume command; that command, run as printed, ends with the
     uninterrupted tuning's path (Adam, its moments kept); a different config, a damaged progress
