@@ -104,8 +104,8 @@ def plan(cfg: Config, chunk_size: int | None = None, dtype: str | None = None, s
     sweep.update({k: v for k, v in given.items() if k in lay.keys})
     return Plan(cfg=cfg.with_values({"sweep": sweep}), exp=exp, study=study, chunk_size=cs, dtype=dt, n_steps=n_steps,
                 max_delay=int(round(study.leaf_max(("sensor", "delay"), cfg.sensor.delay))),
-                quantised=max(study.leaf_max(("sensor", "lsb"), 0.0), float(np.max(cfg.sensor.lsb))) > 0, convergence=conv,
-                statistics=stats)
+                quantised=max(study.leaf_max(("sensor", "lsb"), 0.0), float(np.max(cfg.sensor.lsb))) > 0,
+                convergence=conv, statistics=stats)
 
 
 def check_measurement_dims(cfg: Config, study) -> None:

@@ -100,9 +100,10 @@ class Reruns:
     same on every process), and their refined runners (`runner`).
 
     With `background`, a thread compiles those runners (dt/2, then dt/4) from the start, while the
-    study's own program compiles and its chunks run: an XLA compile takes one core and releases the
-    GIL, so on a 2-core machine it fills the core that the study's single-threaded compile leaves
-    idle. `runner(f)` waits for its program; an error in the thread is raised there."""
+    study's own program compiles and its chunks run: an XLA compile releases the GIL and keeps about
+    one core busy, so on 2 cores it fills the core that the study's compile leaves idle (a cold demo:
+    3.9 s less CPU and 5–13 s less wall time at load 5–6, with the other changes of its release).
+    `runner(f)` waits for its program; an error in the thread is raised there."""
 
     def __init__(self, p, out: Path, *, lead: bool = True, devices=None, background: bool = False):
         self.p, self.devices = p, devices
