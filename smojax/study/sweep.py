@@ -180,11 +180,7 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
 
-    reruns = None  # the convergence reruns' programs compile beside the study's (`sweep_convergence`)
     try:
-        if p.convergence is not None:
-            reruns = sweep_convergence.Reruns(p, work, lead=lead, devices=devices,
-                                              background=cluster.num_processes == 1)
         if todo:
             engine = Engine(p, devices)
             session["compile_seconds"] = engine.runner.compile()
@@ -213,8 +209,7 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
                     on_chunk(c)
             bar.close()
         if p.convergence is not None:  # the rerun at dt/2 and dt/4, on every process like the chunks
-            ran = sweep_convergence.rerun(p, work, lead=lead, devices=devices, progress=progress, stream=stream,
-                                          reruns=reruns)
+            ran = sweep_convergence.rerun(p, work, lead=lead, devices=devices, progress=progress, stream=stream)
             if ran["samples"]:
                 session["convergence"] = ran
                 if session not in sessions:
@@ -245,8 +240,6 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
         if finish is not None:
             finish(work)
     except KeyboardInterrupt:
-        if reruns is not None:
-            reruns.cancel()
         if bar is not None:
             bar.close()
         if lead:
@@ -258,8 +251,6 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
             print(f"\ninterrupted: {hint()}", file=stream)
         raise
     except OSError as exc:
-        if reruns is not None:
-            reruns.cancel()
         if bar is not None:
             bar.close()
         if not lead:
@@ -270,8 +261,6 @@ def run_sweep(cfg: Config, out: Path, resume: bool = False, overwrite: bool = Fa
                                         + f"); {hint()}\n(free some space or fix the folder's "
                                         "permissions first)") from exc
     except BaseException:
-        if reruns is not None:
-            reruns.cancel()
         if lead:
             drop_staging()
         raise

@@ -38,7 +38,6 @@ signal at dt/2, so such a study is refused before anything runs, as `convergence
 """
 from __future__ import annotations
 
-import threading
 import time
 from collections import deque
 from dataclasses import replace
@@ -50,7 +49,6 @@ import pandas as pd
 from smojax.engine import distributed
 from smojax.engine import store as results
 from smojax.engine.runner import ChunkRunner
-from smojax.numerics import float64
 from smojax.study.chunks import Engine, chunk_frame
 from smojax.study.plan import plan
 from smojax.config.convergence import TOLERANCE, refined
@@ -95,88 +93,32 @@ def runner(p, factor: int, batch: int, devices=None):
     return rp, Engine(rp, devices).runner
 
 
-class Reruns:
-    """The rerun batches of plan `p` that the results folder lacks (`todo`, indices into `ids`, the
-    same on every process), and their refined runners (`runner`).
-
-    With `background`, a thread compiles those runners (dt/2, then dt/4) from the start, while the
-    study's own program compiles and its chunks run: an XLA compile releases the GIL and keeps about
-    one core busy, so on 2 cores it fills the core that the study's compile leaves idle (a cold demo:
-    3.9 s less CPU and 5–13 s less wall time at load 5–6, with the other changes of its release).
-    `runner(f)` waits for its program; an error in the thread is raised there."""
-
-    def __init__(self, p, out: Path, *, lead: bool = True, devices=None, background: bool = False):
-        self.p, self.devices = p, devices
-        self.parts = pieces(p)
-        self.ids = [(f, c) for f in FACTORS for c in range(len(self.parts))]
-        todo = None
-        if lead:
-            todo = [i for i, (f, c) in enumerate(self.ids)
-                    if not _holds(results.convergence_chunk_path(out, f, c), self.parts[c])]
-        self.todo = distributed.broadcast_chunks(todo, len(self.ids))
-        self.factors = [f for f in FACTORS if any(self.ids[i][0] == f for i in self.todo)]
-        self._done = {f: threading.Event() for f in self.factors}
-        self._built: dict = {}
-        self._cancelled = threading.Event()
-        self._thread = None
-        if background and self.factors:  # a daemon: an interrupted study does not wait for it
-            self._thread = threading.Thread(target=self._compile_all, name="smojax-rerun-compile", daemon=True)
-            self._thread.start()
-
-    def _compile_all(self):
-        with float64():  # as the study's own thread (`run_sweep`): x64 is a per-thread setting
-            for f in self.factors:
-                if self._cancelled.is_set():
-                    self._built[f] = RuntimeError("the rerun programs' compile was cancelled")
-                    self._done[f].set()
-                else:
-                    self._compile(f)
-
-    def cancel(self):
-        """Compile no further program in the background (the study stopped); one under way finishes."""
-        self._cancelled.set()
-
-    def _compile(self, f: int):
-        try:
-            rp, run = runner(self.p, f, len(self.parts[0]), self.devices)
-            self._built[f] = (rp, run, run.compile())
-        except BaseException as exc:  # noqa: BLE001  (raised in the caller's thread, by `runner`)
-            self._built[f] = exc
-        finally:
-            self._done[f].set()
-
-    def runner(self, f: int):
-        """(the refined plan, its compiled chunk runner, the seconds its compile took)."""
-        if self._thread is None and f not in self._built:
-            self._compile(f)
-        self._done[f].wait()
-        built = self._built[f]
-        if isinstance(built, BaseException):
-            raise built
-        return built
-
-
 def rerun(p, out: Path, *, lead: bool = True, devices=None, progress: bool = False, stream=None,
-          on_chunk=None, reruns: Reruns | None = None) -> dict:
+          on_chunk=None) -> dict:
     """Compute the rerun batches of plan `p` that `out`/convergence lacks, writing each (process 0)
     as it completes; every process of a multi-process run calls this (the samples are sharded over
-    all devices). `reruns`: what `Reruns(p, out, background=True)` started before the study ran
-    (default: found and compiled now). Returns what this call computed: samples, compile_seconds
-    (of the rerun programs, whether or not they compiled beside the study), run_seconds."""
+    all devices). Returns what this call computed: samples, compile_seconds, run_seconds."""
     from tqdm import tqdm
 
-    reruns = Reruns(p, out, lead=lead, devices=devices) if reruns is None else reruns
-    parts, ids, todo = reruns.parts, reruns.ids, reruns.todo
+
+    parts = pieces(p)
+    ids = [(f, c) for f in FACTORS for c in range(len(parts))]
+    todo = None
+    if lead:
+        todo = [i for i, (f, c) in enumerate(ids) if not _holds(results.convergence_chunk_path(out, f, c), parts[c])]
+    todo = distributed.broadcast_chunks(todo, len(ids))
     done = dict(samples=0, compile_seconds=0.0, run_seconds=0.0)
     if not todo:
         return done
     bar = tqdm(total=sum(len(parts[ids[i][1]]) for i in todo), unit="sample", file=stream,
                disable=not (progress and lead), desc=f"{p.cfg.name} convergence", dynamic_ncols=True)
     try:
-        for f in reruns.factors:
+        for f in FACTORS:
             mine = [ids[i][1] for i in todo if ids[i][0] == f]
-            rp, run, seconds = reruns.runner(f)
-            done["compile_seconds"] += seconds
+            if not mine:
+                continue
+            rp, run = runner(p, f, len(parts[0]), devices)
+            done["compile_seconds"] += run.compile()
             bar.set_postfix_str(f"dt/{f}", refresh=False)
             t0 = time.perf_counter()
             queue, pending = deque(mine), deque()
