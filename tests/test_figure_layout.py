@@ -32,3 +32,20 @@ def test_fit_places_the_axes_as_constrained_layout(trace, tmp_path, monkeypatch,
     width, height = plots.FIGSIZE[0] * plots.DPI, plots.FIGSIZE[1] * plots.DPI
     px = [abs(a - b) * s for a, b, s in zip(fitted, expected, (width, height, width, height))]
     assert max(px) < 0.5, (name, px)
+
+
+def test_a_figure_is_the_same_bytes_whatever_was_drawn_before(trace, tmp_path):
+    """The place `fit` finds depends on the figure alone, not on the figure this process drew last:
+    a report's PNGs are the same whether this process or a figure worker (`pool`) draws them."""
+    kw = dict(window=(1.5, 3.0), names=("position", "speed"), units=("m", "m/s"))
+    drawn = []
+    for before in (None, "state_x1.png", "fault_error.png"):
+        out = tmp_path / str(before)
+        out.mkdir()
+        fig = plots._run_canvas()
+        if before is not None:
+            plots.run_figure(fig, before, trace, out, 1e-3, "title", **kw)
+        plots.run_figure(fig, "sigma1.png", trace, out, 1e-3, "title", **kw)
+        plt.close(fig)
+        drawn.append((out / "sigma1.png").read_bytes())
+    assert drawn[0] == drawn[1] == drawn[2]

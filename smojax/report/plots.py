@@ -180,11 +180,10 @@ def run_figure(fig, name: str, df, outdir: Path, band: float, title: str = "", *
     process's own figure, kept from one call to the next), and write it as PNG into `outdir`."""
     if fig is None:
         fig = _kept_figure(dpi)
-    position = fig.axes[0].get_position() if fig.axes else None  # the last figure's: `fit` starts there
     fig.clear()
     ax = fig.add_subplot()
-    if position is not None:
-        ax.set_position(position)
+    if fig.get_layout_engine() is None:  # `fit` places it, from here, whatever this process drew before
+        ax.set_position(START)
     if name.startswith("state_x"):
         plot_state(df, int(name[len("state_x"):-4]), ax=ax, names=names, units=units)
     elif name.startswith("state_error_x"):
@@ -206,6 +205,11 @@ def run_figure(fig, name: str, df, outdir: Path, band: float, title: str = "", *
 
 
 _KEPT = []  # a worker's one figure (`run_figure`), cleared for each PNG
+# Where `fit` starts a run figure's axes: about where it ends for most (Example 6.1's nine end at
+# left 0.07-0.12, bottom 0.17, width 0.88-0.92, height 0.65-0.66). A fixed start, not the last
+# figure's place: the place found then depends on the figure alone, so a report's PNGs are the same
+# bytes whichever process draws them and whatever it drew before (the figure workers, `pool`).
+START = (0.085, 0.17, 0.905, 0.655)
 
 
 def _run_canvas(dpi: int = DPI):
@@ -226,9 +230,9 @@ def fit(fig) -> None:
 
     The same positions as matplotlib's constrained layout to 0.1 px for a run's figures, in one
     measurement instead of its two passes and the extra draw `savefig` makes for a layout engine:
-    the nine figures of Example 6.1 take 1.45 s of CPU against 1.7 s. The axes start where the last
-    figure's ended, so one measurement mostly suffices; it is repeated where the ticks (which depend
-    on the axes' size) change with the move, so the place found does not depend on where it started."""
+    the nine figures of Example 6.1 take 1.45 s of CPU against 1.7 s. The axes start near their place
+    (`START`), so one measurement mostly suffices; it is repeated where the ticks (which depend on
+    the axes' size) change with the move."""
     (ax,) = fig.axes
     renderer = fig.canvas.get_renderer()
     to_fig = fig.transFigure.inverted().transform_bbox
