@@ -200,8 +200,12 @@ class Study:
         samples = np.asarray(samples, np.int64)
         batch = max(1, min(batch, len(samples)))
         pick = select or (lambda params: params)
-        fn = jax.jit(jax.vmap(lambda i, b: (lambda cols, params: (cols, pick(params)))(*self.sample(i, b)),
-                              in_axes=(0, None)))
+
+        def one(i, b):
+            cols, params = self.sample(i, b)
+            return cols, pick(params)
+
+        fn = jax.jit(jax.vmap(one, in_axes=(0, None)))
         parts = []
         for s in range(0, len(samples), batch):
             idx = samples[s:s + batch]

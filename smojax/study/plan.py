@@ -141,10 +141,10 @@ def study_bounds(p: Plan) -> dict:
     path, factor, lim, scheme = exp.observer_stepping()
     used = [path, *(("design", k) for k in ("rho1", "delta3", "rho2", "delta4"))]
     _, params = p.study.table(np.arange(p.n_samples), exp.base_params(), batch=p.chunk_size, select=lambda prm: dict(
-        fault=prm["fault"], **{"/".join(q): get_path(prm, q) for q in used}))
+        fault=prm["fault"], leaves={q: get_path(prm, q) for q in used}))
 
     def get(*path):
-        return np.broadcast_to(np.asarray(params["/".join(path)], np.float64), (p.n_samples,))
+        return np.broadcast_to(np.asarray(params["leaves"][path], np.float64), (p.n_samples,))
 
     kind = cfg.fault.kind
     gamma2 = None if kind == "none" else float(np.max(FAULTS[kind].bound(params["fault"], cfg.solver.t_final)[0]))
